@@ -1,0 +1,1 @@
+"""Command-line tools of ebac_ros: reproduce, demo and analyze."""
