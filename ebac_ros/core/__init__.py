@@ -1,0 +1,24 @@
+"""The pure numerical core of ebac_ros: numpy and scipy only, no ROS import.
+
+The paper's equations live here and nowhere else; nodes and tools call these functions so a
+number means the same thing live and in replay.
+"""
+
+from ebac_ros.core.drive import Drive
+from ebac_ros.core.ebac import ControlOutput, EbacParams, evaluate, solve_error
+from ebac_ros.core.errors import EbacError, EbacValueError, NoRealSolutionError
+from ebac_ros.core.gain_laws import GainLaw, kp_law, kv_law
+from ebac_ros.core.loop import LoopModel
+from ebac_ros.core.metrics import StepMetrics, segment_metrics, step_metrics
+from ebac_ros.core.plant import FlexibleJointPlant, psi
+from ebac_ros.core.poles import DominantPair, PoleReport, analyze_poles, bandwidth_eq5
+from ebac_ros.core.simulate import (JointSimulator, Run, StepProfile, simulate_batch,
+                                    simulate_reference, simulate_sampled)
+
+__all__ = [
+    'ControlOutput', 'DominantPair', 'Drive', 'EbacError', 'EbacParams', 'EbacValueError',
+    'FlexibleJointPlant', 'GainLaw', 'JointSimulator', 'LoopModel', 'NoRealSolutionError',
+    'PoleReport', 'Run', 'StepMetrics', 'StepProfile', 'analyze_poles', 'bandwidth_eq5',
+    'evaluate', 'kp_law', 'kv_law', 'psi', 'segment_metrics', 'simulate_batch',
+    'simulate_reference', 'simulate_sampled', 'solve_error', 'step_metrics',
+]
