@@ -1,0 +1,230 @@
+"""Presets: the parameters of every node, their descriptions and ranges, and the core objects.
+
+One table, :data:`PARAMETERS`, is the single source of truth: the nodes declare their ROS
+parameters from it (defaults are the ``paper`` preset, so the embedded defaults run the paper's
+experiment), the YAML files in ``config/`` override it per preset, and the offline tools build the
+same core objects from the same values. No ROS import here.
+"""
+
+from dataclasses import dataclass
+import math
+import os
+from pathlib import Path
+from typing import Any, Dict, Mapping, Optional, Sequence
+
+import yaml
+
+from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, StepProfile
+from ebac_ros.core.errors import EbacValueError
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """A ROS parameter of one node: default, description, range and whether it is read-only."""
+
+    default: Any
+    description: str
+    min_value: Optional[float] = None
+    max_value: Optional[float] = None
+    read_only: bool = False
+    choices: Sequence[str] = ()
+
+
+_PAPER_ZEROS_RE = [-102.0, -102.0, -0.867893, -0.867893]
+_PAPER_ZEROS_IM = [1.18, -1.18, 1.177007, -1.177007]
+_PAPER_POLES_RE = [-100.867893, -100.867893]
+_PAPER_POLES_IM = [1.177007, -1.177007]
+
+_MODEL: Dict[str, ParamSpec] = {
+    'plant.model': ParamSpec('coefficients', 'Plant form: "coefficients" (a1..a7, b of eq. 14) '
+                             'or "physical" (constants of eq. 12 through eq. 15)', read_only=True,
+                             choices=('coefficients', 'physical')),
+    **{f'plant.a{i}': ParamSpec(-1.0 if i == 4 else 1.0, f'Coefficient a{i} of eq. (14)',
+                                -1e12, 1e12, read_only=True) for i in range(1, 8)},
+    'plant.b': ParamSpec(1.0, 'Input gain b of eq. (14)', -1e12, 1e12, read_only=True),
+    'plant.j_m_kgm2': ParamSpec(1.0, 'Rotor inertia J_M (kg m^2), physical form', 1e-9, 1e6,
+                                read_only=True),
+    'plant.b_m_nms': ParamSpec(0.0, 'Motor viscous damping B_M (N m s/rad), physical form', 0.0,
+                               1e6, read_only=True),
+    'plant.k_nm_rad': ParamSpec(1.0, 'Joint stiffness k (N m/rad), physical form', 1e-9, 1e9,
+                                read_only=True),
+    'plant.gear_ratio': ParamSpec(1.0, 'Gear ratio n of eq. (12) (sign sets the coupling '
+                                  'direction), physical form', -1e6, 1e6, read_only=True),
+    'plant.m_kg': ParamSpec(1.0, 'Link mass m (kg), physical form', 1e-9, 1e6, read_only=True),
+    'plant.l_m': ParamSpec(1.0, 'Link length l (m), physical form', 1e-9, 1e6, read_only=True),
+    'plant.b_l_nms': ParamSpec(0.0, 'Link viscous damping B_L (N m s/rad), physical form', 0.0,
+                               1e6, read_only=True),
+    'plant.g_m_s2': ParamSpec(9.81, 'Gravity g (m/s^2), physical form', 0.0, 100.0,
+                              read_only=True),
+    'drive.enabled': ParamSpec(True, 'Put the compensator G_c in the drive (paper preset)',
+                               read_only=True),
+    'drive.zeros_re': ParamSpec(_PAPER_ZEROS_RE, 'Real parts of the zeros of G_c (rad/s)',
+                                read_only=True),
+    'drive.zeros_im': ParamSpec(_PAPER_ZEROS_IM, 'Imaginary parts of the zeros of G_c (rad/s)',
+                                read_only=True),
+    'drive.poles_re': ParamSpec(_PAPER_POLES_RE, 'Real parts of the poles of G_c (rad/s)',
+                                read_only=True),
+    'drive.poles_im': ParamSpec(_PAPER_POLES_IM, 'Imaginary parts of the poles of G_c (rad/s)',
+                                read_only=True),
+    'drive.gain': ParamSpec(10.0, 'Gain of G_c (monic zeros and poles)', -1e12, 1e12,
+                            read_only=True),
+    'drive.filter_tau_s': ParamSpec(1e-5, 'Time constant tau_c (s) of the filter that makes an '
+                                    'improper G_c realizable', 0.0, 1.0, read_only=True),
+}
+
+PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
+    'joint_sim': {
+        'period_s': ParamSpec(1e-3, 'Sample period (s)', 1e-5, 1.0, read_only=True),
+        'clock_mode': ParamSpec('lockstep', '"lockstep": publish /clock and advance one sample '
+                                'per command; "realtime": wall-clock timer', read_only=True,
+                                choices=('lockstep', 'realtime')),
+        'lockstep_timeout_s': ParamSpec(0.5, 'Lockstep: wall time to wait for a command before '
+                                        'advancing with the last one (s)', 1e-3, 60.0),
+        'start_delay_s': ParamSpec(0.0, 'Wall time to wait before the first sample (s), for '
+                                   'subscribers to connect', 0.0, 60.0),
+        'duration_s': ParamSpec(0.0, 'Stop after this much simulated time (s); 0 = run forever',
+                                0.0, 1e7),
+        'substeps': ParamSpec(1, 'Sub-steps per sample for the residual x3 - sin(x3)', 1, 1000,
+                              read_only=True),
+        'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], 'Initial (x1, x2, x3, x4): motor and '
+                                   'link angle (rad) and rate (rad/s)', read_only=True),
+        'command_timeout_s': ParamSpec(0.05, 'Real time: a command older than this is stale and '
+                                       'the drive input goes to 0 (s)', 1e-4, 10.0),
+        **_MODEL,
+    },
+    'ebac_controller': {
+        'law': ParamSpec('ebac', '"ebac" (gains follow the error, eq. 8) or "fixed" (K_p = '
+                         'K_pf, K_v = K_vf)', choices=('ebac', 'fixed')),
+        'alpha': ParamSpec(2.0, 'Slope alpha of K_p(e) (1/output^2)', 0.0, 1e6),
+        'beta': ParamSpec(1.0, 'Slope beta of K_v(e) (1/output^2)', 0.0, 1e6),
+        'k_pf': ParamSpec(70.0, 'Final position gain K_pf', 1e-9, 1e9),
+        'k_vf': ParamSpec(5.5, 'Final velocity gain K_vf (s)', 0.0, 1e9),
+        'kp_law': ParamSpec('quadratic', 'Position-gain law (Table 1)',
+                            choices=('quadratic', 'abs', 'tanh', 'cosh', 'constant')),
+        'kv_law': ParamSpec('exp', 'Velocity-gain law (Table 1)',
+                            choices=('exp', 'inverse_abs', 'inverse_quadratic', 'sech', 'tanh',
+                                     'constant')),
+        'effort_limit': ParamSpec(1e12, 'Limit on |command| (drive input units)', 1e-12, 1e300),
+        'reference_source': ParamSpec('profile', '"profile" (built-in step) or "topic" '
+                                      '(~/reference)', choices=('profile', 'topic')),
+        'step_time_s': ParamSpec(0.0, 'Built-in step: time of the step (s)', 0.0, 1e7),
+        'step_initial': ParamSpec(0.0, 'Built-in step: reference before the step (output '
+                                  'units)', -1e9, 1e9),
+        'step_final': ParamSpec(1.0, 'Built-in step: reference after the step (output units)',
+                                -1e9, 1e9),
+        'joints': ParamSpec(['motor_joint'], 'Joints commanded, in command order',
+                            read_only=True),
+        'feedback_joint': ParamSpec('link_joint', 'Joint whose position/velocity are x3/x4',
+                                    read_only=True),
+        'state_timeout_s': ParamSpec(0.1, 'Real time: a joint state older than this is missing '
+                                     'and the command goes to 0 (s)', 1e-4, 10.0),
+    },
+    'dpm_monitor': {
+        'period_s': ParamSpec(0.01, 'Publish poles every period (s of sample time)', 0.0, 10.0),
+        'pole_model': ParamSpec('realizable', '"realizable": the loop the joint runs (drive '
+                                'with filter); "ideal": the ideal compensator',
+                                choices=('realizable', 'ideal')),
+        'model_node': ParamSpec('joint_sim', 'Node whose plant./drive. parameters define the '
+                                'model', read_only=True),
+        'controller_node': ParamSpec('ebac_controller', 'Node whose gains are followed',
+                                     read_only=True),
+        'warn_margin_rad_s': ParamSpec(1.0, 'WARN when the stability margin is below this',
+                                       0.0, 1e6),
+        **_MODEL,
+    },
+}
+
+
+def defaults(node: str) -> Dict[str, Any]:
+    """Return the embedded default parameters (the paper preset) of ``node``."""
+    return {name: spec.default for name, spec in PARAMETERS[node].items()}
+
+
+def config_dir() -> Path:
+    """Return the folder of the preset files (source tree, or the installed share folder)."""
+    here = Path(__file__).resolve().parent.parent / 'config'
+    if here.is_dir():
+        return here
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        candidate = Path(prefix) / 'share' / 'ebac_ros' / 'config'
+        if candidate.is_dir():
+            return candidate
+    return here
+
+
+def preset_file(name_or_path: str) -> Path:
+    """Return the YAML file of a preset name (``paper``) or a path."""
+    path = Path(name_or_path)
+    if path.suffix in ('.yaml', '.yml') and path.is_file():
+        return path
+    candidate = config_dir() / f'{name_or_path}.yaml'
+    if not candidate.is_file():
+        raise EbacValueError('preset', f'no preset {name_or_path!r} (looked for {candidate})')
+    return candidate
+
+
+def load_preset(name_or_path: str) -> Dict[str, Dict[str, Any]]:
+    """Return {node: {param: value}} of a preset: embedded defaults overridden by its file."""
+    with open(preset_file(name_or_path), encoding='utf-8') as stream:
+        doc = yaml.safe_load(stream) or {}
+    out = {}
+    for node in PARAMETERS:
+        params = defaults(node)
+        block = (doc.get(node) or doc.get(f'/{node}') or {}).get('ros__parameters', {})
+        params.update(_flatten(block))
+        unknown = set(params) - set(PARAMETERS[node]) - {'use_sim_time'}
+        if unknown:
+            raise EbacValueError('preset', f'{node}: unknown parameters {sorted(unknown)}')
+        out[node] = params
+    for node, block in doc.items():
+        if node.lstrip('/') not in PARAMETERS and node.lstrip('/') not in ('mcap_recorder',):
+            raise EbacValueError('preset', f'unknown node {node!r}')
+    return out
+
+
+def _flatten(block: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:
+    flat: Dict[str, Any] = {}
+    for key, value in block.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f'{name}.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def build_model(params: Mapping[str, Any]) -> LoopModel:
+    """Return the LoopModel from a node's ``plant.*`` and ``drive.*`` parameters."""
+    if params['plant.model'] == 'physical':
+        plant = FlexibleJointPlant.from_physical(
+            params['plant.j_m_kgm2'], params['plant.b_m_nms'], params['plant.k_nm_rad'],
+            params['plant.gear_ratio'], params['plant.m_kg'], params['plant.l_m'],
+            params['plant.b_l_nms'], params['plant.g_m_s2'])
+    elif params['plant.model'] == 'coefficients':
+        plant = FlexibleJointPlant(*(float(params[f'plant.a{i}']) for i in range(1, 8)),
+                                   b=float(params['plant.b']))
+    else:
+        raise EbacValueError('plant.model', f'unknown value {params["plant.model"]!r}')
+    drive = None
+    if params['drive.enabled']:
+        drive = Drive.from_parts(params['drive.zeros_re'], params['drive.zeros_im'],
+                                 params['drive.poles_re'], params['drive.poles_im'],
+                                 params['drive.gain'], params['drive.filter_tau_s'])
+    return LoopModel(plant=plant, drive=drive)
+
+
+def build_controller(params: Mapping[str, Any]) -> EbacParams:
+    """Return the EbacParams from the controller's parameters."""
+    limit = float(params['effort_limit'])
+    return EbacParams(alpha=float(params['alpha']), beta=float(params['beta']),
+                      k_pf=float(params['k_pf']), k_vf=float(params['k_vf']),
+                      kp_law=str(params['kp_law']), kv_law=str(params['kv_law']),
+                      law=str(params['law']), effort_limit=INF if limit >= 1e300 else limit)
+
+
+def build_profile(params: Mapping[str, Any]) -> StepProfile:
+    """Return the built-in step profile from the controller's parameters."""
+    return StepProfile(step_time_s=float(params['step_time_s']),
+                       initial=float(params['step_initial']), final=float(params['step_final']))
