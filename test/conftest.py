@@ -1,0 +1,117 @@
+"""
+Shared fixtures: an isolated ROS environment and a colcon build of this repository.
+
+``ros_env`` gives each test its own ROS_DOMAIN_ID and log folder. ``colcon_install`` builds the
+package once per session with colcon into a temporary workspace, the way a ROS user would,
+so end-to-end tests can start the installed executables from ``lib/ebac_ros``.
+"""
+
+import dataclasses
+import os
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import procutil  # noqa: E402 - needs the test folder on sys.path first
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+COLCON_BUILD_TIMEOUT_S = 600.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ColconInstall:
+    """Where colcon installed ebac_ros (an isolated install: one prefix per package)."""
+
+    prefix: Path
+    lib_dir: Path
+    site_packages: Path
+    install_base: Path
+    build_s: float
+    source_dirs_added: frozenset
+
+    def env(self, base_env):
+        """Return ``base_env`` with this install first on AMENT_PREFIX_PATH and PYTHONPATH."""
+        env = dict(base_env)
+        for name, path in (('AMENT_PREFIX_PATH', self.prefix),
+                           ('PYTHONPATH', self.site_packages)):
+            old = env.get(name)
+            # Keep the venv prefix on AMENT_PREFIX_PATH: the message packages live there.
+            if name == 'AMENT_PREFIX_PATH' and not old:
+                old = sys.prefix
+            env[name] = os.pathsep.join([str(path)] + ([old] if old else []))
+        return env
+
+
+def pytest_configure(config):
+    """Register the ament lint markers (ament_lint's pytest plugin is not on PyPI)."""
+    for marker in ('linter', 'flake8', 'pep257'):
+        config.addinivalue_line('markers', f'{marker}: ament {marker} check')
+
+
+@pytest.fixture(scope='session', autouse=True)
+def _stop_leftover_processes():
+    """Stop, at the end of the session, any process a test started and did not stop."""
+    yield
+    procutil.stop_all()
+
+
+@pytest.fixture
+def ros_env(tmp_path):
+    """Return an os.environ copy isolated for ROS: own domain id, localhost, logs in tmp."""
+    return procutil.make_ros_env(tmp_path / 'ros_log')
+
+
+@pytest.fixture(scope='session')
+def colcon_install(tmp_path_factory):
+    """Build this repository with colcon into a temporary workspace, once per session."""
+    colcon = Path(sys.executable).parent / 'colcon'
+    if not colcon.exists():
+        pytest.fail(f'colcon not found next to {sys.executable} (make venv installs it)')
+    ws = tmp_path_factory.mktemp('colcon_ws')
+    install_base = ws / 'install'
+    env = dict(os.environ)
+    # No user-level colcon defaults or mixins: the build must not depend on ~/.colcon.
+    env['COLCON_HOME'] = str(ws / 'colcon_home')
+    cmd = [
+        colcon, '--log-base', ws / 'log', 'build',
+        '--base-paths', REPO_ROOT,
+        '--build-base', ws / 'build',
+        '--install-base', install_base,
+        '--event-handlers', 'console_cohesion+',
+    ]
+    output_path = ws / 'colcon_output.txt'
+    workspace_dirs = ('build', 'install', 'log')
+    before = {name for name in workspace_dirs if (REPO_ROOT / name).exists()}
+    started = time.monotonic()
+    with open(output_path, 'w') as output:
+        # cwd in the workspace: nothing of the build may land in the source tree.
+        proc = procutil.start_process(
+            cmd, env, cwd=ws, stdout=output, stderr=subprocess.STDOUT)
+        try:
+            returncode = proc.wait(timeout=COLCON_BUILD_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            returncode = None
+        finally:
+            procutil.stop_process(proc)
+    build_s = time.monotonic() - started
+    after = {name for name in workspace_dirs if (REPO_ROOT / name).exists()}
+    text = output_path.read_text()
+    if returncode != 0:
+        pytest.fail(f'colcon build failed (exit {returncode}) after {build_s:.1f} s:\n{text}')
+    prefix = install_base / 'ebac_ros'
+    site_packages = sorted(prefix.glob('lib/python3*/site-packages'))
+    if not site_packages:
+        pytest.fail(f'no site-packages under {prefix}; colcon output:\n{text}')
+    return ColconInstall(
+        prefix=prefix,
+        lib_dir=prefix / 'lib' / 'ebac_ros',
+        site_packages=site_packages[0],
+        install_base=install_base,
+        build_s=build_s,
+        source_dirs_added=frozenset(after - before),
+    )
