@@ -1,0 +1,106 @@
+"""Figures like the paper's Figs. 10-13, from any run's time series (simulated or recorded)."""
+
+from pathlib import Path
+from typing import Dict, List, Sequence
+
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import ArrayLike  # noqa: E402
+
+
+def response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], title: str) -> Path:
+    """Fig. 10: output y(t) (and error e(t)) of one or more runs."""
+    fig, (ax_y, ax_g) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for label, run in runs.items():
+        ax_y.plot(run['t'], run['y'], label=label)
+        ax_g.plot(run['t'], run['k_p'], label=f'K_p {label}')
+        ax_g.plot(run['t'], np.asarray(run['k_v']) * 10.0, '--', label=f'10 K_v {label}')
+    first = next(iter(runs.values()))
+    ax_y.plot(first['t'], first['r'], 'k:', lw=1, label='r')
+    ax_y.set_ylabel('y = K_p(e) x3')
+    ax_y.set_title(title)
+    ax_y.grid(True)
+    ax_y.legend(loc='lower right', fontsize=8)
+    ax_g.set_xlabel('t (s)')
+    ax_g.set_ylabel('gains')
+    ax_g.grid(True)
+    ax_g.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def pole_map_figure(path: Path, t: ArrayLike, poles: Sequence[np.ndarray], title: str,
+                    zeros: ArrayLike = ()) -> Path:
+    """Fig. 11a: dynamic pole motion in the s-plane, coloured by time."""
+    fig, (ax_all, ax_dom) = plt.subplots(1, 2, figsize=(11, 4.8))
+    t_a = np.asarray(t, dtype=float)
+    for ax in (ax_all, ax_dom):
+        for k, ps in enumerate(poles):
+            ps = np.asarray(ps, dtype=complex)
+            keep = np.abs(ps) < 1e3
+            ax.scatter(ps[keep].real, ps[keep].imag, c=np.full(keep.sum(), t_a[k]), s=6,
+                       cmap='viridis', vmin=t_a.min(), vmax=t_a.max())
+        z = np.asarray(zeros, dtype=complex)
+        if z.size:
+            ax.scatter(z.real, z.imag, marker='o', facecolors='none', edgecolors='r', label='zeros')
+        ax.axvline(0.0, color='k', lw=0.5)
+        ax.axhline(0.0, color='k', lw=0.5)
+        ax.grid(True)
+        ax.set_xlabel('Re (rad/s)')
+    ax_all.set_ylabel('Im (rad/s)')
+    ax_all.set_title(title)
+    dom = np.array([np.asarray(ps, dtype=complex)[:2] for ps in poles if len(ps) >= 2])
+    if dom.size:
+        ax_dom.plot(dom[:, 0].real, dom[:, 0].imag, 'b-', lw=0.8)
+        ax_dom.plot(dom[:, 1].real, dom[:, 1].imag, 'b-', lw=0.8)
+        ax_dom.plot(dom[0].real, dom[0].imag, 'gx', ms=9, label='t = 0')
+        ax_dom.plot(dom[-1].real, dom[-1].imag, 'rx', ms=9, label='end')
+        ax_dom.legend(fontsize=8)
+    ax_dom.set_title('dominant pair')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def damping_figure(path: Path, t: ArrayLike, e: ArrayLike, zeta: ArrayLike, wn: ArrayLike,
+                   bandwidth: ArrayLike, title: str) -> Path:
+    """Figs. 12-13: damping ratio against error and time, and bandwidth against time."""
+    fig, (ax_z, ax_b) = plt.subplots(1, 2, figsize=(11, 4.5))
+    sc = ax_z.scatter(e, zeta, c=t, s=8, cmap='viridis')
+    ax_z.set_xlabel('error e')
+    ax_z.set_ylabel('zeta')
+    ax_z.set_title(title)
+    ax_z.grid(True)
+    fig.colorbar(sc, ax=ax_z, label='t (s)')
+    ax_b.plot(t, bandwidth, label='bandwidth eq. (5)')
+    ax_b.plot(t, wn, '--', label='omega_n')
+    ax_b.set_xlabel('t (s)')
+    ax_b.set_ylabel('rad/s')
+    ax_b.grid(True)
+    ax_b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def paper_figures(out_dir: Path, prefix: str, t: ArrayLike, run: Dict[str, ArrayLike],
+                  reports: List, zeros: ArrayLike = ()) -> List[Path]:
+    """Write Figs. 10, 11a and 12/13 for one run; ``reports`` are PoleReports at times ``t``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    zeta = [r.dominant.zeta for r in reports]
+    wn = [r.dominant.wn_rad_s for r in reports]
+    bw = [r.dominant.bandwidth_rad_s for r in reports]
+    return [
+        response_figure(out_dir / f'{prefix}_fig10_response.png', {prefix: run},
+                        'Step response with the E-BAC (Fig. 10)'),
+        pole_map_figure(out_dir / f'{prefix}_fig11a_poles.png', t, [r.poles for r in reports],
+                        'Dynamic pole motion (Fig. 11a)', zeros),
+        damping_figure(out_dir / f'{prefix}_fig13_damping.png', t, run['e_at_poles'], zeta, wn,
+                       bw, 'Damping ratio vs error (Fig. 13)'),
+    ]
