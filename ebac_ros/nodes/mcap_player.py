@@ -1,0 +1,205 @@
+"""
+Replay an MCAP bag: node ``/mcap_player``.
+
+``mcap_player BAG [--rate R] [--clock] [--loop] [--topics T ...] [--start-delay S]
+[--wait-for-subscribers TIMEOUT_S]``
+
+Each recorded message is republished on its topic with its recorded type, as the raw CDR
+bytes from the bag (rclpy's ``Publisher.publish`` accepts serialized ``bytes``), at its
+recorded log time scaled by ``1/R``. With ``--clock`` the bag time is published on /clock
+(before each message, once per distinct log time) so that nodes with ``use_sim_time`` follow
+the bag; a recorded /clock topic is then not replayed. The player stops after the last
+message, or starts over with ``--loop``.
+"""
+
+import argparse
+from pathlib import Path
+import sys
+import threading
+import time
+from typing import Any, Dict, List, Optional, Sequence
+
+from ebac_ros.bag.reader import scan
+from ebac_ros.core.errors import EbacValueError
+from ebac_ros.nodes.mcap_recorder import message_class
+from ebac_ros.nodes.qos import CLOCK_QOS, playback_qos
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
+import yaml
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """Parse the non-ROS command line arguments of the player."""
+    parser = argparse.ArgumentParser(prog='mcap_player', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', help='the .mcap file (or rosbag2 directory) to play')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='playback speed factor (2 = twice as fast)')
+    parser.add_argument('--clock', action='store_true',
+                        help='publish the bag time on /clock')
+    parser.add_argument('--loop', action='store_true', help='start over at the end')
+    parser.add_argument('--topics', nargs='+', default=None, help='play only these topics')
+    parser.add_argument('--start-delay', type=float, default=1.0,
+                        help='seconds to wait for subscribers to match before playing')
+    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='TIMEOUT_S',
+                        help='after the start delay, wait up to TIMEOUT_S until every played '
+                             'topic has a subscriber')
+    args = parser.parse_args(list(argv))
+    if not args.rate > 0.0:
+        parser.error(f'--rate must be > 0, got {args.rate}')
+    if not args.start_delay >= 0.0:
+        parser.error(f'--start-delay must be >= 0, got {args.start_delay}')
+    if not args.wait_for_subscribers >= 0.0:
+        parser.error(f'--wait-for-subscribers must be >= 0, got {args.wait_for_subscribers}')
+    return args
+
+
+def _bag_file(path: str) -> str:
+    bag = Path(path)
+    if bag.is_dir():
+        files = sorted(bag.glob('*.mcap'))
+        if len(files) != 1:
+            raise EbacValueError('bag', f'{bag} holds {len(files)} .mcap files; name one')
+        return str(files[0])
+    if not bag.exists():
+        raise EbacValueError('bag', f'{bag} does not exist')
+    return str(bag)
+
+
+class McapPlayer(Node):
+    """Republish the messages of a bag with their recorded timing."""
+
+    def __init__(self, bag: str, rate: float = 1.0, clock: bool = False, loop: bool = False,
+                 topics: Optional[List[str]] = None, start_delay_s: float = 1.0,
+                 wait_for_subscribers_s: float = 0.0, **kwargs: Any) -> None:
+        super().__init__('mcap_player', **kwargs)
+        if not rate > 0.0:
+            raise EbacValueError('rate', f'must be > 0, got {rate}')
+        self._rate = float(rate)
+        self._loop = bool(loop)
+        self._start_delay_s = float(start_delay_s)
+        self._wait_for_subscribers_s = float(wait_for_subscribers_s)
+        self._publishers_by_topic: Dict[str, Any] = {}
+        path = _bag_file(bag)
+        result = scan(path, topics)
+        played = {}
+        for channel_id, channel in result.channels.items():
+            if clock and channel.topic == '/clock':
+                continue  # the bag time replaces the recorded clock
+            schema = result.schemas.get(channel.schema_id)
+            type_name = schema.name if schema is not None else ''
+            try:
+                msg_type = message_class(type_name)
+            except (ImportError, AttributeError, EbacValueError) as err:
+                self.get_logger().warning(
+                    f'Not playing {channel.topic}: no message class for {type_name!r} ({err})')
+                continue
+            try:
+                offered = yaml.safe_load(channel.metadata.get('offered_qos_profiles', '')) or []
+            except yaml.YAMLError:
+                offered = []
+            if channel.topic not in self._publishers_by_topic:
+                self._publishers_by_topic[channel.topic] = self.create_publisher(
+                    msg_type, channel.topic, playback_qos(offered))
+            played[channel_id] = channel.topic
+        # One list of (log_time_ns, topic, data) in log-time order (file order on ties).
+        events = [(log_time, played[channel_id], data)
+                  for channel_id, _seq, log_time, _pub, data in result.messages
+                  if channel_id in played]
+        events.sort(key=lambda event: event[0])
+        self._events = events
+        self._clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS) if clock else None
+        self.finished = Future()
+        self._stop = threading.Event()
+        self._published = 0
+        self._thread = threading.Thread(target=self._play, name='mcap_player', daemon=True)
+        self.get_logger().info(
+            f'Playing {path}: {len(events)} messages on {len(self._publishers_by_topic)} topics '
+            f'at rate {self._rate:g}' + (' with /clock' if clock else '')
+            + (' in a loop' if loop else ''))
+
+    @property
+    def published(self) -> int:
+        """Return the number of messages published so far."""
+        return self._published
+
+    def start(self) -> None:
+        """Start playing in a background thread."""
+        self._thread.start()
+
+    def _play(self) -> None:
+        try:
+            if self._stop.wait(self._start_delay_s):
+                return
+            deadline = time.monotonic() + self._wait_for_subscribers_s
+            while any(p.get_subscription_count() == 0 for p in self._publishers_by_topic.values()):
+                if time.monotonic() >= deadline:
+                    break
+                if self._stop.wait(0.05):
+                    return
+            while not self._stop.is_set():
+                self._play_once()
+                if not self._loop or not self._events:
+                    break
+        except Exception as err:  # a publish after shutdown: stop quietly
+            if not self._stop.is_set():
+                self.get_logger().error(f'Playback stopped: {err}')
+        finally:
+            self.finished.set_result(self._published)
+
+    def _play_once(self) -> None:
+        if not self._events:
+            return
+        first_ns = self._events[0][0]
+        start = time.monotonic()
+        last_clock_ns = None
+        for log_time_ns, topic, data in self._events:
+            due = start + (log_time_ns - first_ns) * 1e-9 / self._rate
+            delay = due - time.monotonic()
+            if delay > 0.0 and self._stop.wait(delay):
+                return
+            if self._stop.is_set():
+                return
+            if self._clock_pub is not None and log_time_ns != last_clock_ns:
+                stamp = Clock()
+                stamp.clock.sec, stamp.clock.nanosec = divmod(log_time_ns, 1_000_000_000)
+                self._clock_pub.publish(stamp)
+                last_clock_ns = log_time_ns
+            self._publishers_by_topic[topic].publish(data)
+            self._published += 1
+
+    def destroy_node(self) -> None:
+        """Stop the playback thread, then destroy the node."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        super().destroy_node()
+
+
+def main(args: Optional[List[str]] = None) -> None:
+    """Play a bag until its end (or forever with --loop, until SIGINT/SIGTERM)."""
+    rclpy.init(args=args)
+    options = parse_args(remove_ros_args(args if args is not None else sys.argv)[1:])
+    try:
+        node = McapPlayer(options.bag, options.rate, options.clock, options.loop,
+                          options.topics, options.start_delay, options.wait_for_subscribers)
+    except EbacValueError as err:
+        print(f'mcap_player: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    try:
+        node.start()
+        rclpy.spin_until_future_complete(node, node.finished)
+        node.get_logger().info(f'Played {node.published} messages')
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
