@@ -396,7 +396,7 @@ def _parse_joint_state(data: bytes) -> Tuple[int, Tuple[str, ...], List[np.ndarr
         for _ in range(count):
             length, pos = read_u32(pos)
             key.extend(range(base + pos, base + pos + length))
-            names.append(data[base + pos:base + pos + length - 1].decode('utf-8'))
+            names.append(bytes(data[base + pos:base + pos + length - 1]).decode('utf-8'))
             pos += length
         arrays = []
         values = []
@@ -647,6 +647,26 @@ def _parameter_value(value: Any) -> Any:
     return result
 
 
+def _deserialize(store: Any, data: bytes, type_name: str) -> Any:
+    """
+    Deserialize with rosbags, accepting trailing bytes after the CDR.
+
+    rosbags rejects more than 3 bytes after the message; Fast DDS's ``serialize_message``
+    returns such buffers (it counts padding it does not write), so parse those without the
+    length check.
+    """
+    from rosbags.serde import SerdeError
+    try:
+        return store.deserialize_cdr(data, type_name)
+    except SerdeError:
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise
+        definition = store.get_msgdef(type_name)
+        parse = definition.deserialize_cdr_le if data[1] else definition.deserialize_cdr_be
+        message, _end = parse(memoryview(data)[4:], 0, definition.cls, store)
+        return message
+
+
 def read_parameter_events(path: PathLike, topic: str = '/parameter_events'
                           ) -> List[Tuple[int, str, List[Tuple[str, Any]]]]:
     """
@@ -659,7 +679,7 @@ def read_parameter_events(path: PathLike, topic: str = '/parameter_events'
     store = typestore()
     events = []
     for _topic, _log_time, data in iter_raw(path, [topic]):
-        msg = store.deserialize_cdr(data, 'rcl_interfaces/msg/ParameterEvent')
+        msg = _deserialize(store, data, 'rcl_interfaces/msg/ParameterEvent')
         stamp_ns = int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec)
         changes = [(p.name, _parameter_value(p.value))
                    for p in list(msg.new_parameters) + list(msg.changed_parameters)]

@@ -42,10 +42,11 @@ def normalize_type_name(type_name: str) -> str:
     return '/'.join(parts)
 
 
-@lru_cache(maxsize=None)
 def msgdef(type_name: str) -> str:
     """
     Return the ros2msg schema text of ``type_name`` (root type, then its dependencies).
+
+    ``pkg/Type`` and ``pkg/msg/Type`` give the same (cached) text.
 
     Raises
     ------
@@ -53,7 +54,11 @@ def msgdef(type_name: str) -> str:
         When the Jazzy typestore does not know the type.
 
     """
-    name = normalize_type_name(type_name)
+    return _msgdef(normalize_type_name(type_name))
+
+
+@lru_cache(maxsize=None)
+def _msgdef(name: str) -> str:
     try:
         text, _md5 = typestore().generate_msgdef(name, ros_version=2)
     except Exception as err:  # rosbags raises its own TypesysError (a KeyError for unknown names)
