@@ -46,7 +46,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                         help='seconds to wait for subscribers to match before playing')
     parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='TIMEOUT_S',
                         help='after the start delay, wait up to TIMEOUT_S until every played '
-                             'topic has a subscriber')
+                             'topic (and /clock with --clock) has a subscriber')
     args = parser.parse_args(list(argv))
     if not args.rate > 0.0:
         parser.error(f'--rate must be > 0, got {args.rate}')
@@ -135,7 +135,10 @@ class McapPlayer(Node):
             if self._stop.wait(self._start_delay_s):
                 return
             deadline = time.monotonic() + self._wait_for_subscribers_s
-            while any(p.get_subscription_count() == 0 for p in self._publishers_by_topic.values()):
+            publishers = list(self._publishers_by_topic.values())
+            if self._clock_pub is not None:
+                publishers.append(self._clock_pub)
+            while any(p.get_subscription_count() == 0 for p in publishers):
                 if time.monotonic() >= deadline:
                     break
                 if self._stop.wait(0.05):
