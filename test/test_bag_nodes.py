@@ -155,7 +155,7 @@ def assert_exact_content(path, count, started_ns, finished_ns):
         assert times == sorted(times)
         assert started_ns <= times[0] and times[-1] <= finished_ns
 
-    seen = {topic: 0 for topic in TOPICS}
+    seen = dict.fromkeys(TOPICS, 0)
     for item in read_ros2_messages(str(path)):
         i = seen[item.channel.topic]
         if item.channel.topic == '/joint_states':
