@@ -1,4 +1,5 @@
-"""Presets: the parameters of every node, their descriptions and ranges, and the core objects.
+"""
+Presets: the parameters of every node, their descriptions and ranges, and the core objects.
 
 One table, :data:`PARAMETERS`, is the single source of truth: the nodes declare their ROS
 parameters from it (defaults are the ``paper`` preset, so the embedded defaults run the paper's

@@ -47,7 +47,6 @@ def test_realizable_poles_equal_python_control_state_space(model):
     b = model.augmented()[1]
     c = np.zeros((1, a.shape[0]))
     c[0, 2] = 1.0
-    plant = control.ss(a, b.reshape(-1, 1), c, [[0.0]])
     k_p, k_v = 150.0, 4.0
     # feedback of K_p x3 + K_v x4: the same as output (K_p + K_v s) x3 with x4 = x3'
     c_fb = np.zeros((1, a.shape[0]))
@@ -70,7 +69,8 @@ def test_bandwidth_3db_equals_python_control_bandwidth(model):
     g = control.tf(np.polymul([10.0], NZ), np.polymul(F12S, F34))
     y_over_r = k_p * control.feedback(g, control.tf([k_v, k_p], [1]))
     rep = analyze_poles(model, k_p, k_v, 0.0, 'ideal')
-    assert rep.dominant.bandwidth_3db_rad_s == pytest.approx(control.bandwidth(y_over_r, dbdrop=HALF_POWER_DB),
+    expected = control.bandwidth(y_over_r, dbdrop=HALF_POWER_DB)
+    assert rep.dominant.bandwidth_3db_rad_s == pytest.approx(expected,
                                                              rel=1e-4)
 
 
@@ -81,7 +81,8 @@ def test_bandwidth_eq5_formula():
         assert bandwidth_eq5(zeta, wn) == pytest.approx(expected, rel=1e-14)
     # for a true second-order system eq. (5) is its exact -3 dB bandwidth
     sys = control.tf([100.0], [1, 2 * 0.4 * 10, 100.0])
-    assert bandwidth_eq5(0.4, 10.0) == pytest.approx(control.bandwidth(sys, dbdrop=HALF_POWER_DB), rel=1e-5)
+    exact = control.bandwidth(sys, dbdrop=HALF_POWER_DB)
+    assert bandwidth_eq5(0.4, 10.0) == pytest.approx(exact, rel=1e-5)
 
 
 def test_dominant_pair_of_two_real_poles_has_zeta_above_one(model):

@@ -1,4 +1,5 @@
-"""The pure numerical core of ebac_ros: numpy and scipy only, no ROS import.
+"""
+The pure numerical core of ebac_ros: numpy and scipy only, no ROS import.
 
 The paper's equations live here and nowhere else; nodes and tools call these functions so a
 number means the same thing live and in replay.

@@ -1,4 +1,5 @@
-"""The drive in the forward path: an LTI compensator G_c given by zeros, poles and gain.
+"""
+The drive in the forward path: an LTI compensator G_c given by zeros, poles and gain.
 
 In the paper's case study (Section 4.2, Fig. 9) the compensator adds zeros at -102 +/- j1.18 and
 cancels the slow plant pair; case-study.md fixes it as G_c = 10 Nz F12 / F12s, which has two more
@@ -66,7 +67,8 @@ def _section(num: FloatArray, den: FloatArray) -> StateSpace:
 
 @dataclass(frozen=True)
 class Drive:
-    """An LTI drive G(s) = gain * prod(s - z_i) / prod(s - p_j), with filter poles if improper.
+    """
+    An LTI drive G(s) = gain * prod(s - z_i) / prod(s - p_j), with filter poles if improper.
 
     Parameters
     ----------
@@ -77,6 +79,7 @@ class Drive:
     filter_tau_s
         Time constant tau_c of the (tau_c s + 1)^m filter that makes an improper G_c realizable;
         required (> 0) when there are more zeros than poles, ignored otherwise.
+
     """
 
     zeros: ComplexArray = field(default_factory=lambda: np.zeros(0, dtype=complex))
@@ -107,7 +110,7 @@ class Drive:
 
     @property
     def n_filter(self) -> int:
-        """Number m of filter poles needed to make the drive proper."""
+        """Return the number m of filter poles that make the drive proper."""
         return max(len(self.zeros) - len(self.poles), 0)
 
     def numerator(self) -> FloatArray:
@@ -119,13 +122,15 @@ class Drive:
         return _real_poly(self.poles)
 
     def realization(self) -> StateSpace:
-        """Return (A, B, C, D) of the realizable drive G_c / (tau_c s + 1)^m.
+        """
+        Return (A, B, C, D) of the realizable drive G_c / (tau_c s + 1)^m.
 
         Notes
         -----
         Built as a series of first- and second-order sections, each zero group paired with the
         nearest pole group, then balanced; a single companion form would carry coefficients up
         to 1/tau_c^4 and lose the slow dynamics to rounding.
+
         """
         filter_poles = np.full(self.n_filter, -1.0 / self.filter_tau_s if self.n_filter else 0.0,
                                dtype=complex)

@@ -1,4 +1,5 @@
-"""The error-based adaptive controller (E-BAC), eqs. (6)-(11) and (19)-(20).
+"""
+The error-based adaptive controller (E-BAC), eqs. (6)-(11) and (19)-(20).
 
 The loop seen by the controller has the feedback state x3 (link angle) and its rate x4. The
 output is y = K_p(e) x3 (eq. (7)); the error e = r - y (eq. (6)) therefore satisfies the implicit
@@ -24,7 +25,8 @@ _NEWTON_ITERATIONS = 60
 
 @dataclass(frozen=True)
 class EbacParams:
-    """Parameters of the E-BAC law.
+    """
+    Parameters of the E-BAC law.
 
     Parameters
     ----------
@@ -44,6 +46,7 @@ class EbacParams:
     Notes
     -----
     The paper's gains are alpha = 2, beta = 1, K_pf = 70, K_vf = 5.5 (Section 4.2).
+
     """
 
     alpha: float = 2.0
@@ -74,24 +77,26 @@ class EbacParams:
 
     @property
     def kp(self) -> GainLaw:
-        """The position-gain law (``constant`` under the fixed law)."""
+        """Return the position-gain law (``constant`` under the fixed law)."""
         return kp_law('constant' if self.law == 'fixed' else self.kp_law)
 
     @property
     def kv(self) -> GainLaw:
-        """The velocity-gain law (``constant`` under the fixed law)."""
+        """Return the velocity-gain law (``constant`` under the fixed law)."""
         return kv_law('constant' if self.law == 'fixed' else self.kv_law)
 
 
 @dataclass(frozen=True)
 class ControlOutput:
-    """One evaluation of the E-BAC law (scalars, or arrays in batch use).
+    """
+    One evaluation of the E-BAC law (scalars, or arrays in batch use).
 
     Attributes
     ----------
     e, k_p, k_v, u, v, r, y
         Error (6), gains (8), total feedback u (10), command v (11)/(19) after the effort limit,
         reference r and output y = K_p x3 (7).
+
     """
 
     e: Any
@@ -105,7 +110,8 @@ class ControlOutput:
 
 def solve_error(r: ArrayLike, x3: ArrayLike, k_pf: ArrayLike, alpha: ArrayLike,
                 law: GainLaw) -> FloatArray:
-    """Solve the implicit error e = r - K_p(e) x3 exactly, on the branch with e = r at x3 = 0.
+    """
+    Solve the implicit error e = r - K_p(e) x3 exactly, on the branch with e = r at x3 = 0.
 
     Parameters
     ----------
@@ -133,6 +139,7 @@ def solve_error(r: ArrayLike, x3: ArrayLike, k_pf: ArrayLike, alpha: ArrayLike,
     e = r at x3 = 0 is e = -2c / (1 + sqrt(1 - 4 a c)), real while 1 - 4ac >= 0 (case-study.md).
     The |e| law is linear on each sign of e; other laws use a safeguarded Newton iteration from
     e0 = r - K_pf x3 and are checked to a residual of 1e-13 (1 + |r|).
+
     """
     r_a = np.asarray(r, dtype=float)
     x3_a = np.asarray(x3, dtype=float)
@@ -180,7 +187,8 @@ def _solve_newton(r: FloatArray, x3: FloatArray, k_pf: FloatArray, alpha: FloatA
 
 
 def evaluate(params: EbacParams, r: ArrayLike, x3: ArrayLike, x4: ArrayLike) -> ControlOutput:
-    """Evaluate the E-BAC law (or the fixed-gain law) for one sample or a batch.
+    """
+    Evaluate the E-BAC law (or the fixed-gain law) for one sample or a batch.
 
     Parameters
     ----------
@@ -198,6 +206,7 @@ def evaluate(params: EbacParams, r: ArrayLike, x3: ArrayLike, x4: ArrayLike) -> 
     -----
     Eqs. (19)-(20) with K_vf restored (case-study.md): u_p = K_p(e) x3, u_v = K_v(e) x4,
     u = u_p + u_v (10), v = r - u (11), y = K_p(e) x3 = r - e (7).
+
     """
     r_a = np.asarray(r, dtype=float)
     x3_a = np.asarray(x3, dtype=float)

@@ -1,4 +1,5 @@
-"""The package's one error tree.
+"""
+The package's one error tree.
 
 Every invalid value raises :class:`EbacValueError` (a ``ValueError``) naming the parameter at
 construction; the implicit E-BAC error equation without a real root raises

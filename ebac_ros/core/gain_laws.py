@@ -1,4 +1,5 @@
-"""Gain laws K_p(e) and K_v(e): Table 1 of the paper, eq. (8), and tanh/cosh forms.
+"""
+Gain laws K_p(e) and K_v(e): Table 1 of the paper, eq. (8), and tanh/cosh forms.
 
 Every law is ``K(e) = K_f * shape(e, c)`` with K_f the steady-state gain (K_pf or K_vf) and c the
 slope constant (alpha or beta). All functions are vectorised over ``e``.
@@ -38,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from ebac_ros.core.errors import require_choice
 
 FloatArray = NDArray[np.float64]
-Shape = Callable[[FloatArray, float], FloatArray]
+Shape = Callable[[FloatArray, FloatArray], FloatArray]
 
 
 def _f(e: ArrayLike) -> FloatArray:
@@ -72,7 +73,8 @@ KV_SHAPES: Dict[str, Tuple[Shape, Shape]] = {
 
 @dataclass(frozen=True)
 class GainLaw:
-    """One gain law ``K(e) = gain_f * shape(e, slope)`` looked up by name.
+    """
+    One gain law ``K(e) = gain_f * shape(e, slope)`` looked up by name.
 
     Parameters
     ----------
@@ -80,6 +82,7 @@ class GainLaw:
         ``'kp'`` or ``'kv'``.
     name
         A key of :data:`KP_SHAPES` or :data:`KV_SHAPES`.
+
     """
 
     kind: str
@@ -97,12 +100,12 @@ class GainLaw:
     def value(self, e: ArrayLike, gain_f: ArrayLike, slope: ArrayLike) -> FloatArray:
         """Return K(e) = gain_f * shape(e, slope)."""
         shape, _ = self._pair()
-        return _f(gain_f) * shape(_f(e), _f(slope))  # type: ignore[arg-type]
+        return _f(gain_f) * shape(_f(e), _f(slope))
 
     def derivative(self, e: ArrayLike, gain_f: ArrayLike, slope: ArrayLike) -> FloatArray:
         """Return dK/de."""
         _, dshape = self._pair()
-        return _f(gain_f) * dshape(_f(e), _f(slope))  # type: ignore[arg-type]
+        return _f(gain_f) * dshape(_f(e), _f(slope))
 
 
 def kp_law(name: str) -> GainLaw:

@@ -1,4 +1,5 @@
-"""The loop the E-BAC sees: the flexible-joint plant (14) behind an optional drive G_c.
+"""
+The loop the E-BAC sees: the flexible-joint plant (14) behind an optional drive G_c.
 
 Two forms of the same loop:
 
@@ -30,7 +31,8 @@ CANCEL_RTOL = 1e-3
 
 @dataclass(frozen=True)
 class Discretization:
-    """Exact zero-order-hold discretization of the realizable loop for one sub-step.
+    """
+    Exact zero-order-hold discretization of the realizable loop for one sub-step.
 
     Attributes
     ----------
@@ -38,6 +40,7 @@ class Discretization:
         z[k+1] = phi z[k] + gamma_v v + gamma_d d, d = x3 - sin(x3) held over the sub-step.
     substeps, dt_s
         Sub-steps per sample and the sample period.
+
     """
 
     phi: FloatArray
@@ -49,7 +52,8 @@ class Discretization:
 
 @dataclass(frozen=True)
 class LoopModel:
-    """Plant plus optional drive.
+    """
+    Plant plus optional drive.
 
     Parameters
     ----------
@@ -57,6 +61,7 @@ class LoopModel:
         The flexible joint, eq. (14).
     drive
         The forward-path compensator G_c (Fig. 9), or None for a torque command (tau = v).
+
     """
 
     plant: FlexibleJointPlant
@@ -64,16 +69,18 @@ class LoopModel:
 
     # -- realizable loop ---------------------------------------------------------------------
     def n_states(self) -> int:
-        """Number of states of the realizable loop: 4 plant states plus the drive's."""
+        """Return the number of states of the realizable loop (4 plant states + the drive's)."""
         return 4 + (0 if self.drive is None else self.drive.realization()[0].shape[0])
 
     def augmented(self) -> Tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
-        """Return (A, B_v, B_d, C_tau, D_tau) of the realizable loop at psi = 1.
+        """
+        Return (A, B_v, B_d, C_tau, D_tau) of the realizable loop at psi = 1.
 
         Notes
         -----
         z = (x, x_d); x' = A_p x + b (C_d x_d + D_d v) + E d, x_d' = A_d x_d + B_d v, with the
         exact split of :meth:`FlexibleJointPlant.linear_split`; tau = C_d x_d + D_d v.
+
         """
         a_p, b_p, e_p = self.plant.linear_split()
         if self.drive is None:
@@ -121,7 +128,8 @@ class LoopModel:
 
     # -- cancellation -----------------------------------------------------------------------
     def hidden_modes(self, psi_value: float = 1.0) -> ComplexArray:
-        """Return the plant poles cancelled by drive zeros (neither controllable nor observable).
+        """
+        Return the plant poles cancelled by drive zeros (neither controllable nor observable).
 
         Notes
         -----
@@ -129,6 +137,7 @@ class LoopModel:
         cancellations in the loop v -> x3 are plant poles that coincide (within
         :data:`CANCEL_RTOL`) with zeros of G_c. Feedback from x3, x4 cannot move them; they are
         not dynamic poles of the loop (case-study.md).
+
         """
         if self.drive is None or len(self.drive.zeros) == 0:
             return np.zeros(0, dtype=complex)
@@ -139,12 +148,14 @@ class LoopModel:
 
     # -- ideal loop -------------------------------------------------------------------------
     def ideal_polynomials(self, psi_value: float = 1.0) -> Tuple[FloatArray, FloatArray]:
-        """Return (N, D) of the ideal loop v -> x3 with the hidden modes cancelled.
+        """
+        Return (N, D) of the ideal loop v -> x3 with the hidden modes cancelled.
 
         Notes
         -----
         X3/V = -a4 b G_c / det(sI - A(psi)). For the paper preset N = 10 Nz and
         D = F12s F34, so G(0) = 7.29 (case-study.md).
+
         """
         plant_poly = self.plant.characteristic_polynomial(psi_value)
         k = self.plant.torque_to_link_numerator()
@@ -163,7 +174,8 @@ class LoopModel:
 
     def ideal_realization(self) -> Tuple[FloatArray, FloatArray, FloatArray, FloatArray,
                                          FloatArray, FloatArray]:
-        """Return (A, B_v, B_d, C_x3, C_x4, C_tau_unused) of the ideal loop at psi = 1.
+        """
+        Return (A, B_v, B_d, C_x3, C_x4, C_tau_unused) of the ideal loop at psi = 1.
 
         Notes
         -----
@@ -171,6 +183,7 @@ class LoopModel:
         canonical form, relative degree >= 2 so that x4 = x3_v' = C A w), the residual channel
         d = x3 - sin(x3) drives the plant's own linear part. The result is exact for the
         nonlinear plant with an ideal (unfiltered) compensator.
+
         """
         num, den = self.ideal_polynomials(1.0)
         if len(den) - len(num) < 2:

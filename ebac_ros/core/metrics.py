@@ -1,4 +1,5 @@
-"""Step-response metrics, per step segment.
+"""
+Step-response metrics, per step segment.
 
 Definitions follow python-control's ``step_info`` (rise time between the first samples at 10 %
 and 90 % of the final value, settling time the first sample after the last one outside the band,
@@ -21,7 +22,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class StepMetrics:
-    """Metrics of one step segment; NaN where undefined, as python-control does.
+    """
+    Metrics of one step segment; NaN where undefined, as python-control does.
 
     Attributes
     ----------
@@ -39,6 +41,7 @@ class StepMetrics:
         reference - final_value.
     settling_band
         The relative band (0.02 for 2 %).
+
     """
 
     step_time_s: float
@@ -69,7 +72,8 @@ def step_metrics(t: ArrayLike, y: ArrayLike, step_time_s: Optional[float] = None
                  reference: float = math.nan, band: float = 0.02,
                  rise_limits: Tuple[float, float] = (0.1, 0.9),
                  interpolate: bool = True) -> StepMetrics:
-    """Return the metrics of one step response sampled at times ``t``.
+    """
+    Return the metrics of one step response sampled at times ``t``.
 
     Parameters
     ----------
@@ -95,6 +99,7 @@ def step_metrics(t: ArrayLike, y: ArrayLike, step_time_s: Optional[float] = None
     -------
     StepMetrics
         The metrics.
+
     """
     t_a = np.asarray(t, dtype=float)
     y_a = np.asarray(y, dtype=float)
@@ -143,7 +148,8 @@ def step_metrics(t: ArrayLike, y: ArrayLike, step_time_s: Optional[float] = None
 
 
 def find_steps(t: ArrayLike, r: ArrayLike, min_change: float = 1e-9) -> List[int]:
-    """Return the sample indices where the reference ``r`` changes (its steps).
+    """
+    Return the sample indices where the reference ``r`` changes (its steps).
 
     A reference that starts at a non-zero value counts as a step at the first sample.
     """
@@ -158,7 +164,8 @@ def find_steps(t: ArrayLike, r: ArrayLike, min_change: float = 1e-9) -> List[int
 def segment_metrics(t: ArrayLike, y: ArrayLike, r: ArrayLike, band: float = 0.02,
                     interpolate: bool = True,
                     steps: Optional[Sequence[int]] = None) -> List[StepMetrics]:
-    """Return the metrics of every step segment of a run (one step to the next).
+    """
+    Return the metrics of every step segment of a run (one step to the next).
 
     The initial value of a segment is the output at the sample before the step (0 for a step at
     the first sample), its reference the value of ``r`` after the step.
@@ -181,7 +188,8 @@ def segment_metrics(t: ArrayLike, y: ArrayLike, r: ArrayLike, band: float = 0.02
 
 def batch_step_metrics(t: ArrayLike, y: ArrayLike, band: float = 0.02,
                        interpolate: bool = True) -> Tuple[FloatArray, FloatArray, FloatArray]:
-    """Return (rise_time_s, settling_time_s, overshoot_pct) for many responses ``y[N, T]``.
+    """
+    Return (rise_time_s, settling_time_s, overshoot_pct) for many responses ``y[N, T]``.
 
     The vectorised twin of :func:`step_metrics` with step at t[0] and initial value 0; it gives
     the same numbers for each row (tested).

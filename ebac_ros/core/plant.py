@@ -1,4 +1,5 @@
-"""Single-link arm with a flexible joint, eqs. (12)-(17) of Song, Gupta and Homma.
+"""
+Single-link arm with a flexible joint, eqs. (12)-(17) of Song, Gupta and Homma.
 
 The state is x = (x1, x2, x3, x4) = (theta_M, theta_M', theta_L, theta_L'), eq. (13).
 """
@@ -19,18 +20,21 @@ PSI_MIN = -0.21723362821122166
 
 
 def psi(x3: ArrayLike) -> FloatArray:
-    """Return psi = sin(x3)/x3 with psi(0) = 1, eq. (17).
+    """
+    Return sin(x3)/x3, with 1 at x3 = 0 (psi of eq. (17)).
 
     Notes
     -----
     ``np.sinc(x / pi)`` is exactly sin(x)/x with the removable singularity filled in.
+
     """
     return np.asarray(np.sinc(np.asarray(x3, dtype=float) / math.pi), dtype=float)
 
 
 @dataclass(frozen=True)
 class FlexibleJointPlant:
-    """The general flexible-joint model of eq. (14).
+    """
+    The general flexible-joint model of eq. (14).
 
     Parameters
     ----------
@@ -50,6 +54,7 @@ class FlexibleJointPlant:
     Freezing psi = sin(x3)/x3 gives the quasi-linear matrix whose characteristic polynomial is
     (s^2 + a2 s + a1)(s^2 + a7 s + a5 + a6 psi) - a3 a4; with a1 = a2 = a3 = a5 = a6 = a7 = b = 1
     and a4 = -1 this is eq. (17), whose roots are eq. (18).
+
     """
 
     a1: float = 1.0
@@ -70,7 +75,8 @@ class FlexibleJointPlant:
     def from_physical(cls, j_m_kgm2: float, b_m_nms: float, k_nm_rad: float, gear_ratio: float,
                       m_kg: float, l_m: float, b_l_nms: float,
                       g_m_s2: float = 9.81) -> 'FlexibleJointPlant':
-        """Build eq. (14) from the physical constants of eq. (12), through eq. (15).
+        """
+        Build eq. (14) from the physical constants of eq. (12), through eq. (15).
 
         Parameters
         ----------
@@ -87,6 +93,7 @@ class FlexibleJointPlant:
         -----
         Eq. (15): b = 1/J_M, a1 = k/(J_M n^2), a2 = B_M/J_M, a3 = k/(J_M n), a4 = 3k/(m n l^2),
         a5 = 3k/(m l^2), a6 = 3g/(2l), a7 = 3 B_L/(m l^2).
+
         """
         j_m = require_positive('plant.j_m_kgm2', j_m_kgm2)
         b_m = require_positive('plant.b_m_nms', b_m_nms, allow_zero=True)
@@ -124,13 +131,15 @@ class FlexibleJointPlant:
         ])
 
     def linear_split(self) -> Tuple[FloatArray, FloatArray, FloatArray]:
-        """Return (A, B, E) of the exact split x' = A x + B tau + E d with d = x3 - sin(x3).
+        """
+        Return (A, B, E) of the exact split x' = A x + B tau + E d with d = x3 - sin(x3).
 
         Notes
         -----
         A is the psi = 1 matrix (sin x3 replaced by x3); the nonlinearity of eq. (14) is the
         residual input d = x3 - sin(x3), which enters x4' with gain a6. The split is exact; it
         lets the linear part be integrated exactly while only the small residual is sampled.
+
         """
         a_mat = self.frozen_matrix(1.0)
         b_vec = np.array([0.0, self.b, 0.0, 0.0])
@@ -151,12 +160,14 @@ class FlexibleJointPlant:
 
 
 def eq18_roots(psi_value: float) -> FloatArray:
-    """Return the four roots of eq. (17) by the closed form eq. (18) (complex array).
+    """
+    Return the four roots of eq. (17) by the closed form eq. (18) (complex array).
 
     Notes
     -----
     Eq. (18): g = (-1 -/+ sqrt(-2 psi - 3 +/- 2 sqrt(psi^2 - 4))) / 2, evaluated in complex
     arithmetic (psi^2 - 4 < 0 on the whole psi range).
+
     """
     p = complex(psi_value)
     inner = np.sqrt(p * p - 4.0 + 0j)

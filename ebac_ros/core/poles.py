@@ -1,4 +1,5 @@
-"""Dynamic pole motion (DPM): frozen-time poles of the loop, the dominant pair, bandwidth.
+"""
+Dynamic pole motion (DPM): frozen-time poles of the loop, the dominant pair, bandwidth.
 
 At each instant psi = sin(x3)/x3, K_p(e) and K_v(e) are frozen and the loop's poles computed
 (Section 4.2, "dynamic poles"). Cancelled (hidden) plant modes are excluded.
@@ -24,7 +25,8 @@ MODELS = ('realizable', 'ideal')
 
 @dataclass(frozen=True)
 class DominantPair:
-    """The dominant pole pair and what it implies.
+    """
+    The dominant pole pair and what it implies.
 
     Attributes
     ----------
@@ -36,6 +38,7 @@ class DominantPair:
         Eq. (5) from zeta and wn.
     bandwidth_3db_rad_s
         The exact -3 dB frequency of the frozen loop's y/r.
+
     """
 
     poles: ComplexArray
@@ -47,7 +50,8 @@ class DominantPair:
 
 @dataclass(frozen=True)
 class PoleReport:
-    """Frozen-time pole analysis of one instant.
+    """
+    Frozen-time pole analysis of one instant.
 
     Attributes
     ----------
@@ -59,6 +63,7 @@ class PoleReport:
         The dominant pair.
     margin_rad_s
         Stability margin, -max Re(p): positive when every pole is in the left half plane.
+
     """
 
     poles: ComplexArray
@@ -68,25 +73,30 @@ class PoleReport:
 
 
 def bandwidth_eq5(zeta: float, wn_rad_s: float) -> float:
-    """Return the second-order bandwidth of eq. (5).
+    """
+    Return the second-order bandwidth of eq. (5).
 
     Notes
     -----
     Eq. (5): omega_BW = omega_n sqrt((1 - 2 zeta^2) + sqrt(4 zeta^4 - 4 zeta^2 + 2)). The
     radicand stays positive for every zeta >= 0, so it is used unchanged above zeta = 1 too.
+
     """
     z2 = zeta * zeta
-    return float(wn_rad_s * math.sqrt((1.0 - 2.0 * z2) + math.sqrt(4.0 * z2 * z2 - 4.0 * z2 + 2.0)))
+    inner = math.sqrt(4.0 * z2 * z2 - 4.0 * z2 + 2.0)
+    return float(wn_rad_s * math.sqrt((1.0 - 2.0 * z2) + inner))
 
 
 def dominant_pair_of(poles: ComplexArray) -> Tuple[ComplexArray, float, float]:
-    """Return the dominant pair of sorted ``poles`` with its zeta and wn.
+    """
+    Return the dominant pair of sorted ``poles`` with its zeta and wn.
 
     Notes
     -----
     The two poles nearest the imaginary axis; a complex pole brings its conjugate. Should the
     nearest pole be real and the next complex, the complex pair is used, since a second-order
     description of a real pole with one half of a complex pair has no meaning.
+
     """
     if len(poles) < 2:
         p = poles[0] if len(poles) else complex('nan')
@@ -134,7 +144,8 @@ def _bandwidth_3db(gain_at: Callable[[FloatArray], ComplexArray], dc: float) -> 
 
 def analyze_poles(model: LoopModel, k_p: float, k_v: float, x3: float,
                   pole_model: str = 'realizable') -> PoleReport:
-    """Return the frozen-time poles of the loop at gains (k_p, k_v) and link angle x3.
+    """
+    Return the frozen-time poles of the loop at gains (k_p, k_v) and link angle x3.
 
     Parameters
     ----------
@@ -158,6 +169,7 @@ def analyze_poles(model: LoopModel, k_p: float, k_v: float, x3: float,
     The closed loop is v = r - K_p x3 - K_v x4 with y = K_p x3, so y/r = K_p G / (1 + G (K_p +
     K_v s)) with G = x3/v; its -3 dB frequency is the exact bandwidth, eq. (5) the
     second-order estimate from the dominant pair.
+
     """
     require_choice('pole_model', pole_model, MODELS)
     psi_value = float(psi_of(x3))

@@ -1,4 +1,5 @@
-"""Closed-loop simulation in three modes: reference, sampled, batch.
+"""
+Closed-loop simulation in three modes: reference, sampled, batch.
 
 * reference: the continuous loop with the ideal drive, scipy Radau at tight tolerances;
 * sampled: what the ROS system runs, the controller every dt with zero-order hold and the
@@ -9,7 +10,7 @@
 
 from dataclasses import dataclass
 import math
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,12 +26,14 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class StepProfile:
-    """A reference step: r = initial before step_time_s, final from it on.
+    """
+    A reference step: r = initial before step_time_s, final from it on.
 
     Parameters
     ----------
     step_time_s, initial, final
         Time of the step and the two levels (output units).
+
     """
 
     step_time_s: float = 0.0
@@ -49,7 +52,8 @@ class StepProfile:
 
 
 class JointSimulator:
-    """The simulated joint: the realizable loop advanced exactly by one sample per command.
+    """
+    The simulated joint: the realizable loop advanced exactly by one sample per command.
 
     Parameters
     ----------
@@ -66,6 +70,7 @@ class JointSimulator:
     -----
     With z = (x, x_d), each sub-step is z <- Phi z + Gamma_v v + Gamma_d d (exact for the
     linear part of eq. (14) and the drive; only d is held over the sub-step).
+
     """
 
     def __init__(self, model: LoopModel, dt_s: float, substeps: int = 1,
@@ -120,7 +125,8 @@ class JointSimulator:
 
 @dataclass(frozen=True)
 class Run:
-    """A simulated run: time series sampled at ``t``.
+    """
+    A simulated run: time series sampled at ``t``.
 
     Attributes
     ----------
@@ -131,6 +137,7 @@ class Run:
         motor impulsively).
     e, k_p, k_v, u, v, r, y
         The controller's signals at those times.
+
     """
 
     t: FloatArray
@@ -147,7 +154,8 @@ class Run:
 def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
                      dt_s: float = 1e-3, profile: StepProfile = StepProfile(),
                      substeps: int = 1, x0: Optional[ArrayLike] = None) -> Run:
-    """Simulate the sampled-data loop the ROS nodes run (one controller call per sample).
+    """
+    Simulate the sampled-data loop the ROS nodes run (one controller call per sample).
 
     Parameters
     ----------
@@ -164,11 +172,12 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
     -------
     Run
         The samples, exactly as the controller saw and computed them.
+
     """
     sim = JointSimulator(model, dt_s, substeps, x0)
     n = int(round(require_positive('t_end_s', t_end_s) / dt_s)) + 1
-    cols: Dict[str, FloatArray] = {k: np.empty(n) for k in ('e', 'k_p', 'k_v', 'u', 'v', 'r',
-                                                              'y')}
+    names = ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')
+    cols: Dict[str, FloatArray] = {k: np.empty(n) for k in names}
     t = np.empty(n)
     x = np.empty((n, 4))
     for k in range(n):
@@ -184,13 +193,15 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
 def simulate_reference(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
                        profile: StepProfile = StepProfile(), t_eval: Optional[ArrayLike] = None,
                        rtol: float = 1e-11, atol: float = 1e-14) -> Run:
-    """Simulate the continuous loop with the ideal drive (reference mode, scipy Radau).
+    """
+    Simulate the continuous loop with the ideal drive (reference mode, scipy Radau).
 
     Notes
     -----
     The ideal loop of :meth:`LoopModel.ideal_realization`: exact for the nonlinear plant (14)
     with the ideal compensator; the E-BAC law is evaluated continuously, its implicit error
     solved exactly at every evaluation. The reference step is integrated across as two pieces.
+
     """
     a, b_v, b_d, c3, c4, _ = model.ideal_realization()
     t_end = require_positive('t_end_s', t_end_s)
@@ -233,7 +244,8 @@ def simulate_reference(model: LoopModel, params: EbacParams, t_end_s: float = 1.
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Metrics of many gain sets simulated at once.
+    """
+    Metrics of many gain sets simulated at once.
 
     Attributes
     ----------
@@ -241,6 +253,7 @@ class BatchResult:
         One entry per gain set; NaN where the implicit error had no real root (``failed``).
     failed
         True where the run left the physical branch of the implicit error equation.
+
     """
 
     rise_time_s: FloatArray
@@ -254,7 +267,8 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
                    k_pf: ArrayLike, k_vf: ArrayLike, t_end_s: float = 1.0, dt_s: float = 1e-3,
                    reference: float = 1.0, substeps: int = 1, band: float = 0.02,
                    block_size: int = 2000) -> BatchResult:
-    """Simulate the sampled loop for N gain sets at once (vectorised), unit step at t = 0.
+    """
+    Simulate the sampled loop for N gain sets at once (vectorised), unit step at t = 0.
 
     Parameters
     ----------
@@ -279,6 +293,7 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
     Each sample is the same arithmetic as :func:`simulate_sampled` on a matrix of states:
     Z <- Z Phi^T + v Gamma_v^T + d Gamma_d^T. Sets whose error equation loses its real root
     are marked failed and frozen.
+
     """
     a_, b_, kp_, kv_ = np.broadcast_arrays(*(np.asarray(v, dtype=float)
                                              for v in (alpha, beta, k_pf, k_vf)))
@@ -329,8 +344,3 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
     cat = [np.concatenate([r[i] for r in results]) for i in range(5)]
     return BatchResult(rise_time_s=cat[0], settling_time_s=cat[1], overshoot_pct=cat[2],
                        final_output=cat[3], failed=cat[4].astype(bool))
-
-
-def paper_time_points() -> Sequence[float]:
-    """Times of the frozen dominant pair tabulated in case-study.md."""
-    return (0.0, 0.02, 0.05, 0.1, 0.2, 0.5)

@@ -46,7 +46,8 @@ def pole_map_figure(path: Path, t: ArrayLike, poles: Sequence[np.ndarray], title
                        cmap='viridis', vmin=t_a.min(), vmax=t_a.max())
         z = np.asarray(zeros, dtype=complex)
         if z.size:
-            ax.scatter(z.real, z.imag, marker='o', facecolors='none', edgecolors='r', label='zeros')
+            ax.scatter(z.real, z.imag, marker='o', facecolors='none', edgecolors='r',
+                       label='zeros')
         ax.axvline(0.0, color='k', lw=0.5)
         ax.axhline(0.0, color='k', lw=0.5)
         ax.grid(True)

@@ -1,4 +1,5 @@
-"""The reproduction table and its JSON form, shared by ebac_reproduce, ebac_demo, ebac_analyze.
+"""
+The reproduction table and its JSON form, shared by ebac_reproduce, ebac_demo, ebac_analyze.
 
 Every tool turns its time series (simulated, published by the nodes, or read from a bag) into the
 same :class:`ReproductionResult` with :func:`build_result`, so their numbers and keys match.

@@ -1,14 +1,15 @@
-"""``ebac_reproduce``: the paper's numbers reproduced offline, beside the paper's own.
+"""
+``ebac_reproduce``: the paper's numbers reproduced offline, beside the paper's own.
 
 Examples
 --------
 ebac_reproduce --preset paper --mode ideal
 ebac_reproduce --preset paper --mode sampled --json
 ebac_reproduce --preset paper --baselines
+
 """
 
 import argparse
-from dataclasses import asdict
 import json
 from pathlib import Path
 import sys
@@ -18,7 +19,7 @@ import numpy as np
 
 from ebac_ros.core import (EbacParams, LoopModel, analyze_poles, simulate_reference,
                            simulate_sampled, step_metrics)
-from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
+from ebac_ros.preset import build_controller, build_model, load_preset
 from ebac_ros.tools.figures import paper_figures
 from ebac_ros.tools.report import ReproductionResult, build_result, format_table
 
@@ -72,8 +73,8 @@ def baselines(preset: str, mode: str, dt_s: float = 1e-3,
     ebac = build_controller(params['ebac_controller'])
     rows = []
     for name, gains, rise_cs, settle_cs, over_cs in BASELINES:
-        ctl = ebac if gains is None else ebac.with_changes(law='fixed', k_pf=gains[0],
-                                                            k_vf=gains[1])
+        ctl = ebac if gains is None else \
+            ebac.with_changes(law='fixed', k_pf=gains[0], k_vf=gains[1])
         run, _ = run_mode(model, ctl, mode, dt_s, t_end_s)
         m = step_metrics(run.t, run.y)
         rows.append({'controller': name, 'rise_time_s': m.rise_time_s,
