@@ -118,3 +118,15 @@ def test_invalid_inputs_raise(model):
         JointSimulator(model, 1e-3, x0=[0, 0, float('nan'), 0])
     with pytest.raises(ValueError, match='k_pf'):
         simulate_batch(model, EbacParams(), [1.0], [1.0], [-70.0], [5.5])
+
+
+def test_continuous_batch_equals_reference_mode(model, reference):
+    ref = step_metrics(reference.t, reference.y)
+    other = simulate_reference(model, EbacParams(alpha=1.0, beta=0.5, k_pf=60.0, k_vf=5.0), 1.0)
+    ref2 = step_metrics(other.t, other.y)
+    batch = simulate_batch(model, EbacParams(), [2.0, 1.0], [1.0, 0.5], [70.0, 60.0],
+                           [5.5, 5.0], dt_s=1e-3, mode='continuous')
+    for i, m in enumerate((ref, ref2)):
+        assert batch.rise_time_s[i] == pytest.approx(m.rise_time_s, rel=5e-3)
+        assert batch.settling_time_s[i] == pytest.approx(m.settling_time_s, rel=5e-3)
+        assert batch.final_output[i] == pytest.approx(m.final_value, rel=1e-6)

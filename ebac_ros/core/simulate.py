@@ -10,14 +10,15 @@ Closed-loop simulation in three modes: reference, sampled, batch.
 
 from dataclasses import dataclass
 import math
-from typing import Dict, Optional
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from ebac_ros.core.ebac import EbacParams, evaluate, solve_error
-from ebac_ros.core.errors import EbacValueError, require_finite, require_positive
+from ebac_ros.core.errors import (EbacValueError, require_choice, require_finite,
+                                  require_positive)
 from ebac_ros.core.loop import LoopModel
 from ebac_ros.core.metrics import batch_step_metrics
 
@@ -263,10 +264,35 @@ class BatchResult:
     failed: NDArray[np.bool_]
 
 
+def _gain_arrays(alpha: ArrayLike, beta: ArrayLike, k_pf: ArrayLike,
+                 k_vf: ArrayLike) -> Tuple[FloatArray, ...]:
+    arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (alpha, beta, k_pf, k_vf)))
+    for name, arr in zip(('alpha', 'beta', 'k_pf', 'k_vf'), arrays):
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0) or (name == 'k_pf' and
+                                                               np.any(arr <= 0)):
+            raise EbacValueError(name, 'every entry must be finite and >= 0 (k_pf > 0)')
+    return tuple(np.ravel(arr) for arr in arrays)
+
+
+def _errors_or_nan(reference: float, x3: FloatArray, k_pf: FloatArray, alpha: FloatArray,
+                   base: EbacParams) -> FloatArray:
+    """Solve the implicit error for every set; NaN where a set has no real root."""
+    try:
+        return solve_error(reference, x3, k_pf, alpha, base.kp)
+    except ArithmeticError:
+        e = np.empty(x3.shape)
+        for i in range(x3.size):
+            try:
+                e[i] = float(solve_error(reference, x3[i], k_pf[i], alpha[i], base.kp))
+            except ArithmeticError:
+                e[i] = np.nan
+        return e
+
+
 def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: ArrayLike,
                    k_pf: ArrayLike, k_vf: ArrayLike, t_end_s: float = 1.0, dt_s: float = 1e-3,
                    reference: float = 1.0, substeps: int = 1, band: float = 0.02,
-                   block_size: int = 2000) -> BatchResult:
+                   block_size: int = 2000, mode: str = 'sampled') -> BatchResult:
     """
     Simulate the sampled loop for N gain sets at once (vectorised), unit step at t = 0.
 
@@ -279,9 +305,13 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
     alpha, beta, k_pf, k_vf
         Arrays of length N (broadcast).
     t_end_s, dt_s, reference, substeps, band
-        Run length, controller period, step size, sub-steps, settling band.
+        Run length, controller period (or RK4 step), step size, sub-steps, settling band.
     block_size
         Sets per block (bounds the memory of the stored outputs).
+    mode
+        ``'sampled'``: the sampled loop the ROS system runs (ZOH at dt_s, exact in between);
+        ``'continuous'``: the continuous ideal loop of the reference mode, classical RK4 with
+        step dt_s, the controller evaluated at every stage.
 
     Returns
     -------
@@ -295,20 +325,17 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
     are marked failed and frozen.
 
     """
-    a_, b_, kp_, kv_ = np.broadcast_arrays(*(np.asarray(v, dtype=float)
-                                             for v in (alpha, beta, k_pf, k_vf)))
-    for name, arr in (('alpha', a_), ('beta', b_), ('k_pf', kp_), ('k_vf', kv_)):
-        if not np.all(np.isfinite(arr)) or np.any(arr < 0) or (name == 'k_pf' and
-                                                               np.any(arr <= 0)):
-            raise EbacValueError(name, 'every entry must be finite and >= 0 (k_pf > 0)')
+    require_choice('mode', mode, ('sampled', 'continuous'))
+    flat = list(_gain_arrays(alpha, beta, k_pf, k_vf))
+    if mode == 'continuous':
+        return _batch_continuous(model, base, flat, t_end_s, dt_s, reference, band, block_size)
     disc = model.discretize(dt_s, substeps)
     phi_t = disc.phi.T.copy()
     n_steps = int(round(require_positive('t_end_s', t_end_s) / dt_s)) + 1
     t = np.arange(n_steps) * dt_s
     kp_law_, kv_law_ = base.kp, base.kv
     results = []
-    total = a_.size
-    flat = [arr.ravel() for arr in (a_, b_, kp_, kv_)]
+    total = flat[0].size
     for start in range(0, total, block_size):
         sl = slice(start, min(start + block_size, total))
         al, be, kpf, kvf = (arr[sl] for arr in flat)
@@ -319,16 +346,8 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
         for k in range(n_steps):
             x3 = z[:, 2]
             x4 = z[:, 3]
-            try:
-                e = solve_error(reference, x3, kpf, al, kp_law_)
-            except ArithmeticError:
-                e = np.empty(m)
-                for i in range(m):
-                    try:
-                        e[i] = float(solve_error(reference, x3[i], kpf[i], al[i], kp_law_))
-                    except ArithmeticError:
-                        e[i] = np.nan
-                failed |= np.isnan(e)
+            e = _errors_or_nan(reference, x3, kpf, al, base)
+            failed |= np.isnan(e)
             k_p = kp_law_.value(e, kpf, al)
             k_v = kv_law_.value(e, kvf, be)
             v = np.clip(reference - k_p * x3 - k_v * x4, -base.effort_limit, base.effort_limit)
@@ -340,6 +359,73 @@ def simulate_batch(model: LoopModel, base: EbacParams, alpha: ArrayLike, beta: A
                     z = z @ phi_t + np.outer(v, disc.gamma_v) + np.outer(d, disc.gamma_d)
         rise, settle, over = batch_step_metrics(t, np.where(failed[:, None], np.nan, y),
                                                 band=band)
+        results.append((rise, settle, over, y[:, -1], failed))
+    cat = [np.concatenate([r[i] for r in results]) for i in range(5)]
+    return BatchResult(rise_time_s=cat[0], settling_time_s=cat[1], overshoot_pct=cat[2],
+                       final_output=cat[3], failed=cat[4].astype(bool))
+
+
+def _batch_continuous(model: LoopModel, base: EbacParams, flat: Sequence[FloatArray],
+                      t_end_s: float, h_s: float, reference: float, band: float,
+                      block_size: int) -> BatchResult:
+    """Classical RK4 of the ideal loop of :func:`simulate_reference` for many sets at once."""
+    a, b_v, b_d, c3, c4, _ = model.ideal_realization()
+    a_t = a.T.copy()
+    c_out = np.column_stack([c3, c4])      # state -> (x3, x4) in one product
+    b_in = np.vstack([b_v, b_d])           # (v, d) -> state derivative in one product
+    h = require_positive('dt_s', h_s)
+    n_steps = int(round(require_positive('t_end_s', t_end_s) / h)) + 1
+    t = np.arange(n_steps) * h
+    kp_law_, kv_law_ = base.kp, base.kv
+    limit = base.effort_limit
+    results = []
+    total = flat[0].size
+    for start in range(0, total, block_size):
+        al, be, kpf, kvf = (arr[start:start + block_size] for arr in flat)
+        m = al.size
+        n = a.shape[0]
+        w = np.zeros((m, n))
+        y = np.empty((m, n_steps))
+        failed = np.zeros(m, dtype=bool)
+        inputs = np.empty((m, 2))
+        stage = np.empty((m, n))
+        acc = np.empty((m, n))
+        ks = [np.empty((m, n)) for _ in range(4)]
+
+        def rhs(state: FloatArray, out: FloatArray) -> FloatArray:
+            x = state @ c_out
+            x3, x4 = x[:, 0], x[:, 1]
+            e = _errors_or_nan(reference, x3, kpf, al, base)
+            v = reference - kp_law_.value(e, kpf, al) * x3 - kv_law_.value(e, kvf, be) * x4
+            if math.isfinite(limit):
+                np.clip(v, -limit, limit, out=v)
+            inputs[:, 0] = v
+            inputs[:, 1] = x3 - np.sin(x3)
+            np.matmul(state, a_t, out=out)
+            out += inputs @ b_in
+            return e
+
+        for k in range(n_steps):
+            e = rhs(w, ks[0])
+            bad = np.isnan(e)
+            if bad.any():
+                failed |= bad
+                w[bad] = 0.0  # frozen; its metrics are NaN
+            y[:, k] = reference - e
+            if k + 1 == n_steps:
+                break
+            for i, frac in ((1, 0.5), (2, 0.5), (3, 1.0)):
+                np.multiply(ks[i - 1], frac * h, out=stage)
+                stage += w
+                rhs(stage, ks[i])
+            np.add(ks[1], ks[2], out=acc)
+            acc *= 2.0
+            acc += ks[0]
+            acc += ks[3]
+            acc *= h / 6.0
+            w += acc
+        y[failed] = np.nan
+        rise, settle, over = batch_step_metrics(t, y, band=band)
         results.append((rise, settle, over, y[:, -1], failed))
     cat = [np.concatenate([r[i] for r in results]) for i in range(5)]
     return BatchResult(rise_time_s=cat[0], settling_time_s=cat[1], overshoot_pct=cat[2],
