@@ -43,6 +43,9 @@ from rclpy.parameter import Parameter
 #: The package's topics (contract table), /parameter_events, /diagnostics and /clock.
 DEFAULT_TOPICS = list(TOPIC_QOS)
 
+#: Messages taken per callback beyond the one the executor delivered.
+DRAIN_LIMIT = 256
+
 
 def message_class(type_name: str) -> Any:
     """Return the Python message class of ``pkg/msg/Type`` (imported from ``pkg.msg``)."""
@@ -196,6 +199,23 @@ class McapRecorder(Node):
         writer = self._writer
         if writer is None:
             return
+        self._write(writer, topic, data, info)
+        # The executor rebuilds its wait set for every message it takes, which costs more than
+        # writing one. Take what else is queued on every recorded topic now (bounded, so that
+        # timers get their turn); the log times keep the true order across topics.
+        taken_total = 0
+        pending = True
+        while pending and taken_total < DRAIN_LIMIT:
+            pending = False
+            for name, subscription in self._subscriptions_by_topic.items():
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is not None:
+                    self._write(writer, name, taken[0], taken[1])
+                    taken_total += 1
+                    pending = True
+
+    def _write(self, writer: BagWriter, topic: str, data: bytes, info: Dict[str, Any]) -> None:
         log_time_ns = info.get('received_timestamp') or time.time_ns()
         publish_time_ns = info.get('source_timestamp') or log_time_ns
         try:
