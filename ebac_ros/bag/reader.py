@@ -122,7 +122,7 @@ def _decompress(compression: str, data: Any, size: int) -> bytes:
         import zstandard
         return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
     if compression == 'lz4':
-        import lz4.frame
+        import lz4.frame  # type: ignore[import-untyped]
         return bytes(lz4.frame.decompress(bytes(data)))
     raise EbacValueError('compression', f'unsupported chunk compression {compression!r}')
 
@@ -496,8 +496,8 @@ def decode_joint_states(messages: Sequence[bytes]) -> JointStateBatch:
             for j in range(3):
                 out[j][i] = values_i[j]  # type: ignore[index]
     position, velocity, effort = out
-    return JointStateBatch(stamp, ref_names or (), position, velocity,  # type: ignore[arg-type]
-                           effort)
+    assert position is not None and velocity is not None and effort is not None
+    return JointStateBatch(stamp, ref_names or (), position, velocity, effort)
 
 
 def _decode_group(messages: Sequence[bytes], indices: List[int], layout: _Layout,

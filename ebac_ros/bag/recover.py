@@ -14,7 +14,7 @@ Command line: ``ebac_recover_bag SRC [DST]`` (DST defaults to ``<SRC stem>_recov
 import argparse
 from pathlib import Path
 import sys
-from typing import List, Optional, Tuple, Union
+from typing import Dict, List, Optional, Tuple, Union
 
 from ebac_ros.bag.reader import scan, ScanResult
 from ebac_ros.bag.writer import BagWriter
@@ -64,10 +64,10 @@ def _recover(src: Union[str, Path], dst: Union[str, Path], compression: str,
     result = scan(source)
     writer = BagWriter(dst, compression=compression, chunk_size_bytes=chunk_size_bytes)
     try:
-        for name, data in result.metadata:
+        for name, entries in result.metadata:
             if name != 'rosbag2':  # rewritten by close() with the recovered counts
-                writer.add_metadata(name, data)
-        topic_of = {}
+                writer.add_metadata(name, entries)
+        topic_of: Dict[int, str] = {}
         for channel_id, channel in sorted(result.channels.items()):
             schema = result.schemas.get(channel.schema_id)
             if channel.topic in topic_of.values():

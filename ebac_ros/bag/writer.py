@@ -26,7 +26,7 @@ import datetime
 import json
 import os
 from pathlib import Path
-from typing import Any, Dict, Iterable, Mapping, Optional, Union
+from typing import Any, cast, Dict, Iterable, Mapping, Optional, Union
 
 from ebac_ros.bag import schemas
 from ebac_ros.core.errors import EbacValueError
@@ -258,7 +258,9 @@ class BagWriter:
         self._sink = _UnbufferedSink(self._mcap_path)
         kind = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}[compression]
-        self._writer = Writer(self._sink, chunk_size=int(chunk_size_bytes), compression=kind)
+        # Writer only calls write/tell/flush on its output: the sink is such a file object.
+        self._writer = Writer(cast(Any, self._sink), chunk_size=int(chunk_size_bytes),
+                              compression=kind)
         self._writer.start(profile=PROFILE,
                            library=f'ebac_ros {ebac_ros.__version__}; {LIBRARY_IDENTIFIER}')
         self._schema_ids: Dict[str, int] = {}
