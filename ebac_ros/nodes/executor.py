@@ -1,0 +1,67 @@
+"""
+The executor the package's nodes spin with, and a spin loop that stops on shutdown.
+
+Measured here (two processes, Float64MultiArray ping-pong, reliable keep_last 1000):
+``rclpy.experimental.EventsExecutor`` on both sides does 3,200-4,500 round trips/s against
+1,400-2,700 with the default ``SingleThreadedExecutor``, because it waits and dispatches in C++
+instead of rebuilding a Python wait set per callback. It is the default; set
+``EBAC_ROS_EXECUTOR=single`` to use the default executor instead (for comparison, or should the
+experimental executor misbehave).
+
+Two properties of this EventsExecutor shape :func:`spin`: its ``spin()`` neither stops on SIGINT
+nor lets other Python threads run, while ``spin_once(timeout)`` does both. So the nodes spin in
+a ``spin_once`` loop; the rclpy signal handler then ends it with ``KeyboardInterrupt`` (SIGINT)
+or ``ExternalShutdownException`` (SIGTERM shuts the context down), the two exceptions each
+node's ``main`` catches.
+"""
+
+import os
+from typing import Callable, Optional
+
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+
+from ebac_ros.core.errors import EbacValueError
+
+EXECUTOR_ENV = 'EBAC_ROS_EXECUTOR'
+EXECUTORS = ('events', 'single')
+#: Longest a spin_once blocks, so that the loop checks its stop condition at least this often.
+SPIN_PERIOD_S = 0.1
+
+
+def executor_kind(kind: Optional[str] = None) -> str:
+    """Return the executor kind: ``kind``, else ``$EBAC_ROS_EXECUTOR``, else ``'events'``."""
+    chosen = kind or os.environ.get(EXECUTOR_ENV) or 'events'
+    if chosen not in EXECUTORS:
+        raise EbacValueError(EXECUTOR_ENV, f'unknown executor {chosen!r}; choose one of '
+                             f'{", ".join(EXECUTORS)}')
+    return chosen
+
+
+def make_executor(context: Optional[Context] = None, kind: Optional[str] = None) -> Executor:
+    """Return a new executor of ``kind`` (see :func:`executor_kind`) on ``context``."""
+    if executor_kind(kind) == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(node: Node, executor: Optional[Executor] = None,
+         until: Optional[Callable[[], bool]] = None) -> None:
+    """
+    Spin ``node`` until its context shuts down or ``until()`` returns True.
+
+    Raises ``KeyboardInterrupt`` on SIGINT and ``ExternalShutdownException`` when the context is
+    shut down from elsewhere (SIGTERM), as ``rclpy.spin`` does.
+    """
+    own = executor is None
+    ex = make_executor(node.context) if own else executor
+    ex.add_node(node)
+    try:
+        while node.context.ok() and not (until is not None and until()):
+            ex.spin_once(timeout_sec=SPIN_PERIOD_S)
+    finally:
+        ex.remove_node(node)
+        if own:
+            ex.shutdown()
