@@ -1,0 +1,345 @@
+"""
+Message <-> numpy: the one module that knows both the ROS messages and the core's types.
+
+Layouts (team contract, topic table):
+
+* ``/joint_states``: ``name ['motor_joint', 'link_joint']``, position ``[x1, x3]`` (rad),
+  velocity ``[x2, x4]`` (rad/s), effort ``[tau, 0.0]``; stamp = sample time.
+* ``/effort_controller/commands``: ``Float64MultiArray``, ``data[i]`` for the i-th joint of the
+  controller's ``joints`` parameter.
+* ``/ebac_controller/state``: a ``JointState`` used as a stamped record, name
+  ``['e', 'k_p', 'k_v', 'u', 'v', 'r', 'y']``, values in ``position``.
+* ``/dpm_monitor/poles``: name ``p0, p1, ...`` dominant first, position = Re, velocity = Im.
+* ``/dpm_monitor/dominant``: name ``zeta, wn_rad_s, bandwidth_rad_s, bandwidth_3db_rad_s,
+  margin_rad_s``, values in ``position``.
+
+Incoming messages are validated here; anything malformed raises :class:`MessageError`, which
+the nodes catch at the ROS boundary (log, diagnostic, safe output) so that a bad message never
+stops a node.
+"""
+
+from dataclasses import dataclass
+import math
+import struct
+from typing import Dict, Optional, Sequence, Tuple
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ebac_ros.core import ControlOutput, DominantPair, PoleReport
+from ebac_ros.core.errors import EbacError
+from ebac_ros.core.poles import dominant_pair_of
+
+FloatArray = NDArray[np.float64]
+
+MOTOR_JOINT = 'motor_joint'
+LINK_JOINT = 'link_joint'
+JOINT_NAMES = (MOTOR_JOINT, LINK_JOINT)
+STATE_NAMES = ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')
+DOMINANT_NAMES = ('zeta', 'wn_rad_s', 'bandwidth_rad_s', 'bandwidth_3db_rad_s', 'margin_rad_s')
+
+NS_PER_S = 1_000_000_000
+
+
+class MessageError(EbacError, ValueError):
+    """A message that does not have the layout or values its topic requires."""
+
+
+# -- stamps -------------------------------------------------------------------------------------
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    """Return integer nanoseconds as a ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def set_stamp(stamp: Time, stamp_ns: int) -> None:
+    """Write integer nanoseconds into an existing ``Time`` (no new message)."""
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    stamp.sec = sec
+    stamp.nanosec = nanosec
+
+
+def clock_msg(stamp_ns: int) -> Clock:
+    """Return the ``/clock`` message of a sample time."""
+    return Clock(clock=ns_to_stamp(stamp_ns))
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """
+    Return the header stamp of a serialized message whose first field is a std_msgs/Header.
+
+    Reads the 4-byte CDR encapsulation (byte 1: 1 little-endian, 0 big-endian) and then the
+    header's ``int32 sec, uint32 nanosec``, so a raw subscription can decide by stamp whether a
+    message is worth deserializing.
+    """
+    if len(data) < 12:
+        raise MessageError(f'serialized message too short for a header ({len(data)} bytes)')
+    fmt = '<iI' if data[1] & 1 else '>iI'
+    sec, nanosec = struct.unpack_from(fmt, data, 4)
+    return sec * NS_PER_S + nanosec
+
+
+# -- joint states -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class JointSample:
+    """
+    One joint state as arrays, ordered by ``names``.
+
+    Attributes
+    ----------
+    stamp_ns
+        Header stamp.
+    names
+        Joint names, in the order of the arrays.
+    position, velocity, effort
+        Values (rad, rad/s, drive units); effort is NaN where the message had none.
+
+    """
+
+    stamp_ns: int
+    names: Tuple[str, ...]
+    position: FloatArray
+    velocity: FloatArray
+    effort: FloatArray
+
+    def plant_state(self) -> FloatArray:
+        """Return (x1, x2, x3, x4) when names are motor_joint, link_joint."""
+        return np.array([self.position[0], self.velocity[0], self.position[1],
+                         self.velocity[1]])
+
+
+def _check_lengths(msg: JointState) -> int:
+    n = len(msg.name)
+    if len(msg.position) != n or len(msg.velocity) != n or len(msg.effort) not in (0, n):
+        raise MessageError(
+            f'joint state arrays do not match its {n} names (position {len(msg.position)}, '
+            f'velocity {len(msg.velocity)}, effort {len(msg.effort)})')
+    return n
+
+
+def _index(msg: JointState, joint: str) -> int:
+    try:
+        return list(msg.name).index(joint)
+    except ValueError:
+        raise MessageError(f'joint state has no joint {joint!r} (names: {list(msg.name)})') \
+            from None
+
+
+def feedback_of(msg: JointState, joint: str) -> Tuple[int, float, float]:
+    """
+    Return (stamp_ns, position, velocity) of ``joint``: the controller's x3, x4.
+
+    Raises
+    ------
+    MessageError
+        When the joint is missing, the arrays do not match the names, or a value is not finite.
+
+    """
+    _check_lengths(msg)
+    i = _index(msg, joint)
+    position = float(msg.position[i])
+    velocity = float(msg.velocity[i])
+    if not (math.isfinite(position) and math.isfinite(velocity)):
+        raise MessageError(f'joint {joint!r} has a non-finite position or velocity '
+                           f'({position}, {velocity})')
+    return stamp_to_ns(msg.header.stamp), position, velocity
+
+
+def joint_state_to_arrays(msg: JointState,
+                          names: Sequence[str] = JOINT_NAMES) -> JointSample:
+    """
+    Return the joints ``names`` of a joint state as arrays (validated, finite).
+
+    Raises
+    ------
+    MessageError
+        When a joint is missing, the arrays do not match the names, or a position or velocity
+        of the requested joints is not finite.
+
+    """
+    _check_lengths(msg)
+    idx = [_index(msg, joint) for joint in names]
+    position = np.array([msg.position[i] for i in idx], dtype=float)
+    velocity = np.array([msg.velocity[i] for i in idx], dtype=float)
+    effort = (np.array([msg.effort[i] for i in idx], dtype=float) if len(msg.effort)
+              else np.full(len(idx), np.nan))
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+        raise MessageError(f'joint state has non-finite values (position {position.tolist()}, '
+                           f'velocity {velocity.tolist()})')
+    return JointSample(stamp_to_ns(msg.header.stamp), tuple(names), position, velocity, effort)
+
+
+def arrays_to_joint_state(stamp_ns: int, x: ArrayLike, tau: float,
+                          msg: Optional[JointState] = None) -> JointState:
+    """
+    Return the ``/joint_states`` message of plant state x = (x1..x4) and drive output tau.
+
+    ``msg``, when given, is filled in place and returned (the simulator reuses one message).
+    """
+    if msg is None:
+        msg = JointState()
+        msg.name = list(JOINT_NAMES)
+    x1, x2, x3, x4 = (float(v) for v in np.asarray(x, dtype=float)[:4])
+    set_stamp(msg.header.stamp, stamp_ns)
+    msg.position = [x1, x3]
+    msg.velocity = [x2, x4]
+    msg.effort = [float(tau), 0.0]
+    return msg
+
+
+# -- controller state ---------------------------------------------------------------------------
+
+def control_output_to_state_msg(out: ControlOutput, stamp_ns: int,
+                                msg: Optional[JointState] = None) -> JointState:
+    """
+    Return the ``~/state`` record of one controller evaluation, stamped with its sample.
+
+    ``msg``, when given, is filled in place and returned (the controller reuses one message).
+    """
+    if msg is None:
+        msg = JointState()
+        msg.name = list(STATE_NAMES)
+    set_stamp(msg.header.stamp, stamp_ns)
+    msg.position = [float(getattr(out, name)) for name in STATE_NAMES]
+    return msg
+
+
+def named_values(msg: JointState, names: Sequence[str]) -> Dict[str, float]:
+    """
+    Return ``{name: position value}`` of a stamped record (controller state, dominant).
+
+    Raises
+    ------
+    MessageError
+        When a name is missing or the record's values do not match its names.
+
+    """
+    if len(msg.position) != len(msg.name):
+        raise MessageError(f'record has {len(msg.name)} names and {len(msg.position)} values')
+    values = dict(zip(msg.name, (float(v) for v in msg.position)))
+    missing = [name for name in names if name not in values]
+    if missing:
+        raise MessageError(f'record lacks {missing} (names: {list(msg.name)})')
+    return {name: values[name] for name in names}
+
+
+def state_msg_to_control_output(msg: JointState) -> ControlOutput:
+    """Return the ControlOutput a ``~/state`` record carries."""
+    return ControlOutput(**named_values(msg, STATE_NAMES))
+
+
+# -- commands -----------------------------------------------------------------------------------
+
+def command_msg(values: Sequence[float],
+                msg: Optional[Float64MultiArray] = None) -> Float64MultiArray:
+    """
+    Return the ``/effort_controller/commands`` message (one entry per joint).
+
+    ``msg``, when given, is filled in place and returned.
+    """
+    if msg is None:
+        msg = Float64MultiArray()
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def command_from_msg(msg: Float64MultiArray, n_joints: int = 1) -> Tuple[float, ...]:
+    """
+    Return the command entries, validated.
+
+    Raises
+    ------
+    MessageError
+        When the message does not have ``n_joints`` entries or one is not finite.
+
+    """
+    data = tuple(float(v) for v in msg.data)
+    if len(data) != n_joints:
+        raise MessageError(f'command has {len(data)} entries, expected {n_joints}')
+    if not all(math.isfinite(v) for v in data):
+        raise MessageError(f'command has non-finite entries {list(data)}')
+    return data
+
+
+# -- poles --------------------------------------------------------------------------------------
+
+def pole_report_to_msgs(report: PoleReport, stamp_ns: int) -> Tuple[JointState, JointState]:
+    """Return (``~/poles``, ``~/dominant``) of a pole report, stamped with its sample."""
+    poles = JointState()
+    set_stamp(poles.header.stamp, stamp_ns)
+    poles.name = [f'p{i}' for i in range(len(report.poles))]
+    poles.position = [float(p.real) for p in report.poles]
+    poles.velocity = [float(p.imag) for p in report.poles]
+    dominant = JointState()
+    dominant.header.stamp = poles.header.stamp
+    d = report.dominant
+    dominant.name = list(DOMINANT_NAMES)
+    dominant.position = [float(d.zeta), float(d.wn_rad_s), float(d.bandwidth_rad_s),
+                         float(d.bandwidth_3db_rad_s), float(report.margin_rad_s)]
+    return poles, dominant
+
+
+def poles_from_msg(msg: JointState) -> NDArray[np.complex128]:
+    """Return the poles of a ``~/poles`` message (dominant first)."""
+    if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
+        raise MessageError('poles message arrays do not match its names')
+    return np.asarray(msg.position, dtype=float) + 1j * np.asarray(msg.velocity, dtype=float)
+
+
+def msgs_to_pole_report(poles_msg: JointState, dominant_msg: JointState) -> PoleReport:
+    """
+    Return the PoleReport that a ``~/poles`` and ``~/dominant`` pair describes.
+
+    The hidden modes are not published, so ``hidden`` is empty; the dominant pair's poles are
+    chosen from the published poles by the core's own rule.
+    """
+    poles = poles_from_msg(poles_msg)
+    values = named_values(dominant_msg, DOMINANT_NAMES)
+    pair = dominant_pair_of(poles)[0]
+    dominant = DominantPair(poles=pair, zeta=values['zeta'], wn_rad_s=values['wn_rad_s'],
+                            bandwidth_rad_s=values['bandwidth_rad_s'],
+                            bandwidth_3db_rad_s=values['bandwidth_3db_rad_s'])
+    return PoleReport(poles=poles, hidden=np.zeros(0, dtype=complex), dominant=dominant,
+                      margin_rad_s=values['margin_rad_s'])
+
+
+def pole_report_to_markers(report: PoleReport, stamp_ns: int, frame_id: str = 'dpm',
+                           scale_m_per_rad_s: float = 0.01) -> MarkerArray:
+    """
+    Return a pole map for RViz: loop poles (blue) and the dominant pair (red) as POINTS.
+
+    x = Re(p), y = Im(p), both scaled by ``scale_m_per_rad_s`` (1 m per 100 rad/s).
+    """
+    markers = MarkerArray()
+    groups = (('poles', report.poles, ColorRGBA(r=0.2, g=0.4, b=1.0, a=1.0), 0.04),
+              ('dominant', report.dominant.poles, ColorRGBA(r=1.0, g=0.1, b=0.1, a=1.0), 0.08))
+    for marker_id, (ns, poles, color, size) in enumerate(groups):
+        marker = Marker()
+        marker.header.frame_id = frame_id
+        set_stamp(marker.header.stamp, stamp_ns)
+        marker.ns = ns
+        marker.id = marker_id
+        marker.type = Marker.POINTS
+        marker.action = Marker.ADD
+        marker.pose.orientation.w = 1.0
+        marker.scale.x = size
+        marker.scale.y = size
+        marker.color = color
+        marker.points = [Point(x=float(p.real) * scale_m_per_rad_s,
+                               y=float(p.imag) * scale_m_per_rad_s, z=0.0)
+                         for p in np.asarray(poles, dtype=complex) if np.isfinite(p)]
+        markers.markers.append(marker)
+    return markers
