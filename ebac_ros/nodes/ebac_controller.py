@@ -1,0 +1,290 @@
+"""
+The E-BAC controller: node ``/ebac_controller``.
+
+Per joint state: x3, x4 of ``feedback_joint``, the reference (the built-in step at the message
+stamp, or the last ``~/reference``), one call of :func:`ebac_ros.core.evaluate`, then
+
+* ``/effort_controller/commands``: ``data`` per ``joints`` entry (v for the first, 0.0 for any
+  further joint: the E-BAC has one output),
+* ``~/state``: e, k_p, k_v, u, v, r, y, stamped with the joint state's stamp.
+
+Gains change at run time (``ros2 param set /ebac_controller k_pf 80.0``): the on-set callback
+builds the candidate EbacParams / StepProfile and refuses with ``'<param>: <why>'`` when it is
+invalid, so nothing changes; the post-set callback swaps the new configuration in as one object,
+so the change applies from the next sample. Doubles are typed: write ``5.0``, not ``5``.
+
+Faults never stop the node: a malformed joint state gets the safe command 0.0 and a diagnostic;
+an error equation without a real root uses the fixed-gain law for that sample (WARN); when
+joint states stop for ``state_timeout_s`` (node clock: wall time, or sim time under
+``use_sim_time``) the node publishes 0.0 and an ERROR diagnostic.
+"""
+
+from dataclasses import dataclass
+import math
+import sys
+import time
+from typing import Any, List, Optional, Tuple
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import SetParametersResult
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from ebac_ros.core import EbacParams, NoRealSolutionError, StepProfile, evaluate
+from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import spin
+from ebac_ros.nodes.params import (TableParameters, check_parameters, declare_from_table,
+                                   merged_values, read_all)
+from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
+from ebac_ros.preset import PARAMETERS, build_controller, build_profile
+
+NODE_NAME = 'ebac_controller'
+STATE_TOPIC = '/joint_states'
+COMMAND_TOPIC = '/effort_controller/commands'
+TABLE = PARAMETERS[NODE_NAME]
+
+DIAGNOSTICS_PERIOD_S = 1.0
+STALENESS_TICKS = 4
+EVENT_DIAGNOSTICS_MIN_S = 0.2
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything a sample needs, swapped as one object when parameters change."""
+
+    params: EbacParams
+    fallback: EbacParams
+    profile: StepProfile
+    use_profile: bool
+    n_joints: int
+
+
+def build_config(values: Any) -> ControllerConfig:
+    """Return the configuration of parameter values (raises EbacValueError naming one)."""
+    params = build_controller(values)
+    return ControllerConfig(params=params, fallback=params.with_changes(law='fixed'),
+                            profile=build_profile(values),
+                            use_profile=values['reference_source'] == 'profile',
+                            n_joints=len(values['joints']))
+
+
+class EbacController(TableParameters, Node):
+    """Node ``/ebac_controller``: one E-BAC evaluation per joint state."""
+
+    parameter_table = TABLE
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        declare_from_table(self, TABLE)
+        self._values = read_all(self, TABLE)
+        if not self._values['joints']:
+            raise EbacError('joints: needs at least one joint to command')
+        self._config = build_config(self._values)
+        self._feedback_joint = str(self._values['feedback_joint'])
+        self._reference = float(self._values['step_initial'])
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self._command_pub = self.create_publisher(Float64MultiArray, COMMAND_TOPIC,
+                                                  COMMAND_QOS)
+        self._state_pub = self.create_publisher(JointState, '~/state', DATA_QOS)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._joint_state_sub = self.create_subscription(
+            JointState, STATE_TOPIC, self._on_joint_state, DATA_QOS)
+        self._reference_sub = self.create_subscription(
+            Float64, '~/reference', self._on_reference, COMMAND_QOS)
+        # On the node clock: under use_sim_time, staleness is measured in sim time, so a
+        # lockstep simulator that waits is not mistaken for one that stopped. The timer counts
+        # the samples between its ticks, so a sample costs no clock read.
+        self._staleness_timer = self._make_staleness_timer()
+        self._state_msg = conv.control_output_to_state_msg(evaluate(self._config.params, 0.0,
+                                                                    0.0, 0.0), 0)
+        self._command_msg = conv.command_msg(_command_values(0.0, self._config.n_joints))
+        self._diagnostics_timer = self.create_timer(
+            DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=self._steady)
+
+        self._received = 0
+        self._received_at_tick = 0
+        self._idle_ticks = 0
+        self._stale = False
+        self._samples = 0
+        self._malformed = 0
+        self._fallbacks = 0
+        self._stale_commands = 0
+        self._reported = (0, 0, 0)
+        self._last_problem = ''
+        self._last_event_diag_s = -math.inf
+
+        self.add_on_set_parameters_callback(self._on_validate_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        p = self._config.params
+        self.get_logger().info(
+            f'law {p.law}: K_p {p.kp_law} (K_pf {p.k_pf:g}, alpha {p.alpha:g}), K_v {p.kv_law} '
+            f'(K_vf {p.k_vf:g}, beta {p.beta:g}); feedback {self._feedback_joint}')
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:
+        reason = check_parameters(TABLE, params)
+        if reason is None:
+            try:
+                build_config(merged_values(self._values, params))
+            except EbacError as err:
+                reason = str(err)
+        return SetParametersResult(successful=reason is None, reason=reason or '')
+
+    def _on_parameters_set(self, params: List[Parameter]) -> None:
+        values = read_all(self, TABLE)
+        config = build_config(values)
+        self._values = values
+        self._config = config
+        if any(p.name == 'state_timeout_s' for p in params):
+            self._staleness_timer.cancel()
+            self.destroy_timer(self._staleness_timer)
+            self._staleness_timer = self._make_staleness_timer()
+        self.get_logger().info(
+            'parameters set: ' + ', '.join(f'{p.name} = {p.value!r}' for p in params))
+
+    # -- samples ---------------------------------------------------------------------------
+    def _on_reference(self, msg: Float64) -> None:
+        if math.isfinite(msg.data):
+            self._reference = float(msg.data)
+        else:
+            self._event_diagnostic(DiagnosticStatus.WARN,
+                                   f'ignored non-finite reference {msg.data}')
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        config = self._config
+        self._received += 1
+        try:
+            stamp_ns, x3, x4 = conv.feedback_of(msg, self._feedback_joint)
+        except conv.MessageError as err:
+            self._malformed += 1
+            self._publish_safe()
+            self._event_diagnostic(DiagnosticStatus.WARN,
+                                   f'malformed joint state, command 0.0: {err}')
+            return
+        r = config.profile.value(stamp_ns * 1e-9) if config.use_profile else self._reference
+        try:
+            out = evaluate(config.params, r, x3, x4)
+        except NoRealSolutionError as err:
+            self._fallbacks += 1
+            out = evaluate(config.fallback, r, x3, x4)
+            self._event_diagnostic(DiagnosticStatus.WARN,
+                                   f'fixed gains for the sample at {stamp_ns * 1e-9:.6f} s: {err}')
+        except (EbacError, ArithmeticError, ValueError) as err:
+            self._publish_safe()
+            self._event_diagnostic(DiagnosticStatus.ERROR, f'evaluation failed, command 0.0: '
+                                   f'{err}')
+            return
+        self._publish_command(float(out.v), config.n_joints)
+        self._state_pub.publish(conv.control_output_to_state_msg(out, stamp_ns,
+                                                                 self._state_msg))
+        self._samples += 1
+
+    def _publish_command(self, v: float, n_joints: int) -> None:
+        self._command_pub.publish(conv.command_msg(_command_values(v, n_joints),
+                                                   self._command_msg))
+
+    def _publish_safe(self) -> None:
+        self._publish_command(0.0, self._config.n_joints)
+
+    def _make_staleness_timer(self) -> Any:
+        period_s = float(self._values['state_timeout_s']) / STALENESS_TICKS
+        return self.create_timer(period_s, self._on_staleness_timer)
+
+    def _on_staleness_timer(self) -> None:
+        # Stale after STALENESS_TICKS + 1 ticks without a joint state: between 1 and
+        # 1 + 1/STALENESS_TICKS state_timeout_s after the last one.
+        if self._received != self._received_at_tick or self._received == 0:
+            self._received_at_tick = self._received
+            self._idle_ticks = 0
+            self._stale = False
+            return
+        self._idle_ticks += 1
+        if self._idle_ticks <= STALENESS_TICKS:
+            return
+        self._publish_safe()
+        self._stale_commands += 1
+        if not self._stale:
+            self._stale = True
+            timeout_s = float(self._values['state_timeout_s'])
+            self._event_diagnostic(DiagnosticStatus.ERROR,
+                                   f'no joint state for more than {timeout_s:g} s: command 0.0')
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _on_diagnostics_timer(self) -> None:
+        counts = (self._malformed, self._fallbacks, self._stale_commands)
+        if self._stale:
+            level = DiagnosticStatus.ERROR
+        elif counts != self._reported:
+            level = DiagnosticStatus.WARN
+        else:
+            level = DiagnosticStatus.OK
+        self._reported = counts
+        self._publish_diagnostic(
+            level, 'running' if level == DiagnosticStatus.OK else self._last_problem)
+
+    def _event_diagnostic(self, level: bytes, message: str) -> None:
+        self._last_problem = message
+        now_s = time.monotonic()
+        if now_s - self._last_event_diag_s < EVENT_DIAGNOSTICS_MIN_S:
+            return
+        self._last_event_diag_s = now_s
+        if level == DiagnosticStatus.ERROR:
+            self.get_logger().error(message)
+        else:
+            self.get_logger().warning(message)
+        self._publish_diagnostic(level, message)
+
+    def _publish_diagnostic(self, level: bytes, message: str) -> None:
+        p = self._config.params
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: E-BAC controller',
+                                  message=message, hardware_id='ebac_ros/ebac_controller')
+        status.values = [
+            KeyValue(key='samples', value=str(self._samples)),
+            KeyValue(key='malformed_joint_states', value=str(self._malformed)),
+            KeyValue(key='fixed_gain_fallbacks', value=str(self._fallbacks)),
+            KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
+            KeyValue(key='law', value=p.law),
+            KeyValue(key='k_pf', value=f'{p.k_pf:g}'),
+            KeyValue(key='k_vf', value=f'{p.k_vf:g}'),
+            KeyValue(key='alpha', value=f'{p.alpha:g}'),
+            KeyValue(key='beta', value=f'{p.beta:g}'),
+        ]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def _command_values(v: float, n_joints: int) -> Tuple[float, ...]:
+    return (v,) + (0.0,) * (n_joints - 1)
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the node until Ctrl-C or shutdown; exit code 2 on bad parameters."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = EbacController()
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except EbacError as err:
+        print(f'{NODE_NAME}: {err}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

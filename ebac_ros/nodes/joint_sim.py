@@ -1,0 +1,342 @@
+"""
+The simulated flexible joint: node ``/joint_sim``.
+
+It runs :class:`ebac_ros.core.JointSimulator` (the realizable loop advanced exactly by one sample
+per command, the same arithmetic as :func:`ebac_ros.core.simulate_sampled`) and talks ROS:
+
+* publishes ``/joint_states`` (motor_joint: x1, x2, drive output tau; link_joint: x3, x4),
+* subscribes ``/effort_controller/commands`` (``data[0]`` = drive input v of motor_joint),
+* publishes ``/clock`` in lockstep mode, ``/diagnostics`` at about 1 Hz,
+* serves ``~/reset`` (``std_srvs/Trigger``): back to the initial state and t = 0.
+
+``clock_mode: lockstep``: sample k is published at sim time k * period_s (``/clock`` first,
+then the joint state), then the node waits for the command and advances one sample; so a
+lockstep run is exactly ``simulate_sampled``. A command missing after ``lockstep_timeout_s`` of
+wall time is counted as missed and the last command is held. Before the first sample the node
+waits until ``wait_for_subscribers`` subscriptions on ``/joint_states`` are matched and a command
+publisher is (then ``start_delay_s``); ``duration_s`` > 0 ends the run after that much sim time
+and the process exits with code 0.
+
+``clock_mode: realtime``: a wall-clock timer at ``period_s``; stamps are the node clock's time;
+the last command is held, and the drive input goes to 0 once it is older than
+``command_timeout_s``.
+
+The effort of motor_joint is the drive output at the sample instant with the command held so
+far (the new command acts from that instant on).
+"""
+
+import math
+import sys
+import time
+from typing import Any, List, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import SetParametersResult
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from ebac_ros.core import JointSimulator
+from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import make_executor, spin
+from ebac_ros.nodes.params import (TableParameters, check_parameters, declare_from_table,
+                                   read_all)
+from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
+from ebac_ros.preset import PARAMETERS, ParamSpec, build_model
+
+NODE_NAME = 'joint_sim'
+STATE_TOPIC = '/joint_states'
+COMMAND_TOPIC = '/effort_controller/commands'
+CLOCK_TOPIC = '/clock'
+
+#: Parameters of this node beyond the preset table (ask to move them into preset.PARAMETERS).
+EXTRA_PARAMETERS = {
+    'wait_for_subscribers': ParamSpec(
+        1, 'Lockstep: before the first sample wait until this many subscriptions on '
+        '/joint_states are matched and a command publisher is (0 = start at once)', 0, 10000),
+}
+TABLE = {**PARAMETERS[NODE_NAME], **EXTRA_PARAMETERS}
+
+DIAGNOSTICS_PERIOD_S = 1.0
+#: Least wall time between two immediate (event) diagnostics, so a bad publisher cannot flood.
+EVENT_DIAGNOSTICS_MIN_S = 0.2
+WAIT_LOG_PERIOD_S = 5.0
+#: Wall time the node waits for its last samples to be acknowledged before it exits.
+FLUSH_TIMEOUT_S = 2.0
+
+
+class JointSim(TableParameters, Node):
+    """Node ``/joint_sim``: the simulated joint in lockstep or real time."""
+
+    parameter_table = TABLE
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        declare_from_table(self, TABLE)
+        self._values = read_all(self, TABLE)
+        values = self._values
+        self._sim = JointSimulator(build_model(values), float(values['period_s']),
+                                   int(values['substeps']), values['initial_state'])
+        self._dt_ns = int(round(float(values['period_s']) * conv.NS_PER_S))
+        self._lockstep = values['clock_mode'] == 'lockstep'
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, DATA_QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
+                           if self._lockstep else None)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._command_sub = self.create_subscription(
+            Float64MultiArray, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics_timer = self.create_timer(
+            DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=self._steady)
+        self._tick_timer = None
+
+        self._state_msg = conv.arrays_to_joint_state(0, self._sim.x, 0.0)
+        self._clock_msg = conv.clock_msg(0)
+        self._command = 0.0
+        self._command_time_s = -math.inf
+        self._answers = 0
+        self._answers_at_tick = 0
+        self._samples = 0
+        self._missed = 0
+        self._rejected = 0
+        self._stale = 0
+        self._reported = (0, 0, 0)
+        self._last_event_diag_s = -math.inf
+        self._last_problem = ''
+        self._reset_requested = False
+        self._started = False
+        self._done = False
+        self._loop_start_s = self._loop_end_s = time.monotonic()
+
+        self.add_on_set_parameters_callback(self._on_validate_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self.get_logger().info(
+            f'{values["clock_mode"]} at {1.0 / float(values["period_s"]):g} Hz, duration '
+            f'{values["duration_s"]:g} s (0 = forever)')
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:
+        reason = check_parameters(TABLE, params)
+        return SetParametersResult(successful=reason is None, reason=reason or '')
+
+    def _on_parameters_set(self, params: List[Parameter]) -> None:
+        self._values = read_all(self, TABLE)
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        # Every command answers a sample, a rejected one too (the lockstep loop must not wait
+        # for a timeout because the controller sent NaN); only a good one replaces the held v.
+        self._answers += 1
+        try:
+            (value,) = conv.command_from_msg(msg, 1)
+        except conv.MessageError as err:
+            self._rejected += 1
+            self._event_diagnostic(f'rejected command, holding {self._command:g}: {err}')
+            return
+        self._command = value
+        self._command_time_s = time.monotonic()
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        self._reset_requested = True
+        response.success = True
+        response.message = 'reset to the initial state at t = 0 (from the next sample)'
+        return response
+
+    def _on_diagnostics_timer(self) -> None:
+        counts = (self._missed, self._rejected, self._stale)
+        problem = counts != self._reported
+        self._reported = counts
+        self._publish_diagnostic(DiagnosticStatus.WARN if problem else DiagnosticStatus.OK,
+                                 self._last_problem if problem else 'running')
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _event_diagnostic(self, message: str) -> None:
+        self._last_problem = message
+        now_s = time.monotonic()
+        if now_s - self._last_event_diag_s < EVENT_DIAGNOSTICS_MIN_S:
+            return
+        self._last_event_diag_s = now_s
+        self.get_logger().warning(message)
+        self._publish_diagnostic(DiagnosticStatus.WARN, message)
+
+    def _publish_diagnostic(self, level: bytes, message: str) -> None:
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: simulated joint',
+                                  message=message, hardware_id='ebac_ros/joint_sim')
+        status.values = [
+            KeyValue(key='clock_mode', value=str(self._values['clock_mode'])),
+            KeyValue(key='samples', value=str(self._samples)),
+            KeyValue(key='sim_time_s', value=f'{self._sim.t_s:.6f}'),
+            KeyValue(key='missed_commands', value=str(self._missed)),
+            KeyValue(key='rejected_commands', value=str(self._rejected)),
+            KeyValue(key='stale_command_samples', value=str(self._stale)),
+        ]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+    # -- sampling --------------------------------------------------------------------------
+    def _duration_reached(self) -> bool:
+        duration_ns = int(round(float(self._values['duration_s']) * conv.NS_PER_S))
+        return duration_ns > 0 and self._sim.step_index * self._dt_ns > duration_ns
+
+    def _apply_reset(self) -> None:
+        self._reset_requested = False
+        self._sim.reset()
+        self._command = 0.0
+        self._command_time_s = -math.inf
+        self._started = False
+        self._done = False
+        self.get_logger().info('reset to the initial state at t = 0')
+
+    def _publish_sample(self, stamp_ns: int) -> None:
+        if self._clock_pub is not None:
+            conv.set_stamp(self._clock_msg.clock, stamp_ns)
+            self._clock_pub.publish(self._clock_msg)
+        tau = self._sim.drive_output(self._command)
+        self._state_pub.publish(
+            conv.arrays_to_joint_state(stamp_ns, self._sim.x, tau, self._state_msg))
+        self._samples += 1
+
+    def run(self) -> None:
+        """Run until the duration is reached or the context shuts down."""
+        executor = make_executor(self.context)
+        executor.add_node(self)
+        try:
+            if self._lockstep:
+                self._run_lockstep(executor)
+            else:
+                self._run_realtime(executor)
+            self._loop_end_s = time.monotonic()
+            self._flush()
+        finally:
+            executor.remove_node(self)
+            executor.shutdown()
+
+    def _flush(self) -> None:
+        # The process is about to exit: let reliable subscribers get the last samples.
+        for pub in (self._state_pub, self._clock_pub):
+            if pub is not None:
+                pub.wait_for_all_acked(Duration(seconds=FLUSH_TIMEOUT_S))
+        loop_s = self._loop_end_s - self._loop_start_s
+        rate = f' ({self._samples / loop_s:.0f} samples/s)' if loop_s > 0.0 else ''
+        self.get_logger().info(
+            f'done: {self._samples} samples in {loop_s:.3f} s{rate}, {self._missed} missed, '
+            f'{self._rejected} rejected commands')
+
+    def _spin_for(self, executor: Executor, wall_s: float) -> None:
+        deadline = time.monotonic() + wall_s
+        while self.context.ok():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            executor.spin_once(timeout_sec=min(remaining, 0.05))
+
+    def _wait_for_peers(self, executor: Executor) -> None:
+        wanted = int(self._values['wait_for_subscribers'])
+        next_log_s = time.monotonic() + WAIT_LOG_PERIOD_S
+        while self.context.ok() and wanted > 0:
+            subscribers = self._state_pub.get_subscription_count()
+            commanders = self._command_sub.get_publisher_count()
+            if subscribers >= wanted and commanders >= 1:
+                break
+            if time.monotonic() >= next_log_s:
+                next_log_s += WAIT_LOG_PERIOD_S
+                self.get_logger().info(
+                    f'waiting for {wanted} subscriptions on {STATE_TOPIC} (have {subscribers}) '
+                    f'and a publisher on {COMMAND_TOPIC} (have {commanders})')
+            executor.spin_once(timeout_sec=0.02)
+            wanted = int(self._values['wait_for_subscribers'])
+        self._spin_for(executor, float(self._values['start_delay_s']))
+
+    def _wait_for_answer(self, executor: Executor, answers: int) -> bool:
+        deadline = time.monotonic() + float(self._values['lockstep_timeout_s'])
+        while self._answers == answers and not self._reset_requested:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            executor.spin_once(timeout_sec=remaining)
+        return True
+
+    def _run_lockstep(self, executor: Executor) -> None:
+        self._wait_for_peers(executor)
+        self.get_logger().info('first sample')
+        self._loop_start_s = time.monotonic()
+        while self.context.ok():
+            if self._reset_requested:
+                self._apply_reset()
+            if self._duration_reached():
+                return
+            answers = self._answers
+            self._publish_sample(self._sim.step_index * self._dt_ns)
+            if not self._wait_for_answer(executor, answers):
+                self._missed += 1
+                self._event_diagnostic(
+                    f'no command for sample {self._sim.step_index} within '
+                    f'{float(self._values["lockstep_timeout_s"]):g} s; holding {self._command:g}')
+            if self._reset_requested:
+                continue
+            self._sim.step(self._command)
+
+    def _run_realtime(self, executor: Executor) -> None:
+        self._wait_for_peers(executor)
+        self.get_logger().info('first sample')
+        self._loop_start_s = time.monotonic()
+        self._tick_timer = self.create_timer(
+            float(self._values['period_s']), self._on_tick, clock=self._steady)
+        spin(self, executor, until=lambda: self._done)
+
+    def _on_tick(self) -> None:
+        if self._reset_requested:
+            self._apply_reset()
+        if self._started:
+            if self._answers == self._answers_at_tick:
+                self._missed += 1
+            age_s = time.monotonic() - self._command_time_s
+            if math.isfinite(age_s) and age_s > float(self._values['command_timeout_s']):
+                self._stale += 1
+                if self._command != 0.0:
+                    self._event_diagnostic(f'last command is {age_s:.3f} s old: drive input 0')
+                self._command = 0.0
+            self._sim.step(self._command)
+        if self._duration_reached():
+            self._done = True
+            return
+        self._started = True
+        self._answers_at_tick = self._answers
+        self._publish_sample(self.get_clock().now().nanoseconds)
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the node; exit code 0 when the run ends (duration or Ctrl-C), 2 on bad parameters."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = JointSim()
+        node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except EbacError as err:
+        print(f'{NODE_NAME}: {err}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
