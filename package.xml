@@ -4,9 +4,10 @@
   <name>ebac_ros</name>
   <version>0.1.0</version>
   <description>
-    Energy-based adaptive control (EBAC) of a flexible-joint drive with dominant-pole
-    monitoring (DPM): a numpy/scipy core, thin rclpy nodes (joint simulator, controller,
-    pole monitor, MCAP recorder and player), presets, a launch file and analysis tools.
+    The error-based adaptive controller (E-BAC) with dynamic pole motion (DPM) of Song, Gupta
+    and Homma on a flexible-joint arm: a numpy/scipy core, thin rclpy nodes (joint simulator,
+    controller, pole monitor, MCAP recorder and player), presets, a launch file and tools to
+    reproduce, record, replay, analyse and tune.
   </description>
   <maintainer email="ebac-ros@example.com">ebac_ros maintainers</maintainer>
   <license>Apache-2.0</license>

@@ -15,6 +15,7 @@ _TOOLS = (
     ('ebac_demo', 'ebac_ros.tools.demo:main'),
     ('ebac_analyze', 'ebac_ros.tools.analyze:main'),
     ('ebac_recover_bag', 'ebac_ros.bag.recover:main'),
+    ('ebac_tune', 'ebac_ros.tools.tune:main'),
 )
 
 setup(
@@ -31,7 +32,7 @@ setup(
     zip_safe=True,
     maintainer='ebac_ros maintainers',
     maintainer_email='ebac-ros@example.com',
-    description='Energy-based adaptive control with dominant-pole monitoring for ROS 2.',
+    description='Error-based adaptive controller (E-BAC) with dynamic pole motion (DPM) for ROS 2.',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

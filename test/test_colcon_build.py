@@ -17,7 +17,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 # The console scripts named in the team contract; `ros2 run ebac_ros <name>` runs these.
 EXECUTABLES = (
     'joint_sim', 'ebac_controller', 'dpm_monitor', 'mcap_recorder', 'mcap_player',
-    'ebac_reproduce', 'ebac_demo', 'ebac_analyze', 'ebac_recover_bag',
+    'ebac_reproduce', 'ebac_demo', 'ebac_analyze', 'ebac_recover_bag', 'ebac_tune',
 )
 
 

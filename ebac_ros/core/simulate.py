@@ -277,6 +277,14 @@ def _gain_arrays(alpha: ArrayLike, beta: ArrayLike, k_pf: ArrayLike,
 def _errors_or_nan(reference: float, x3: FloatArray, k_pf: FloatArray, alpha: FloatArray,
                    base: EbacParams) -> FloatArray:
     """Solve the implicit error for every set; NaN where a set has no real root."""
+    if base.kp.name == 'quadratic':
+        # the closed form of solve_error, with NaN instead of an exception per failed set
+        a = k_pf * alpha * x3
+        c = k_pf * x3 - reference
+        disc = 1.0 - 4.0 * a * c
+        with np.errstate(invalid='ignore'):
+            return np.where(disc >= 0.0, -2.0 * c / (1.0 + np.sqrt(np.maximum(disc, 0.0))),
+                            np.nan)
     try:
         return solve_error(reference, x3, k_pf, alpha, base.kp)
     except ArithmeticError:
