@@ -14,11 +14,10 @@ import math
 import sys
 import time
 
-import numpy as np
-from scipy.integrate import solve_ivp
-
 from ebac_ros.core import EbacParams, evaluate, simulate_batch, step_metrics
 from ebac_ros.preset import build_model, load_preset
+import numpy as np
+from scipy.integrate import solve_ivp
 
 
 def random_gains(n, seed=1):

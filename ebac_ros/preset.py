@@ -13,10 +13,9 @@ import os
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Sequence
 
-import yaml
-
 from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, StepProfile
 from ebac_ros.core.errors import EbacValueError
+import yaml
 
 INF = math.inf
 

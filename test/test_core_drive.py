@@ -1,10 +1,9 @@
 """The drive's realization has the transfer function it was given."""
 
-import numpy as np
-import pytest
-
 from ebac_ros.core import Drive, EbacValueError
 from ebac_ros.preset import build_model, load_preset
+import numpy as np
+import pytest
 
 
 def test_realization_frequency_response_equals_zpk():

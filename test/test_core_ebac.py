@@ -2,10 +2,9 @@
 
 import math
 
+from ebac_ros.core import EbacParams, evaluate, kp_law, NoRealSolutionError, solve_error
 import numpy as np
 import pytest
-
-from ebac_ros.core import EbacParams, NoRealSolutionError, evaluate, kp_law, solve_error
 
 # up to the final link angle of the paper run (0.01426); the |e| law has no root past 1/70
 X3 = np.linspace(0.0, 0.0142, 80)

@@ -1,9 +1,8 @@
 """Gain laws against their formulas (Table 1, eq. (8)) and their derivatives."""
 
+from ebac_ros.core import EbacValueError, kp_law, kv_law
 import numpy as np
 import pytest
-
-from ebac_ros.core import EbacValueError, kp_law, kv_law
 
 E = np.linspace(-2.0, 2.0, 41)
 KP_FORMULAS = {

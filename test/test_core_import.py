@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-CODE = '''
+CODE = """
 import sys
 sys.modules['rclpy'] = None  # any import of rclpy now raises ImportError
 import ebac_ros.core as core
@@ -15,7 +15,7 @@ try:
     import rclpy  # noqa: F401
 except ImportError:
     print('blocked')
-'''
+"""
 
 
 def test_core_imports_with_rclpy_blocked():

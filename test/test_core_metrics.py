@@ -1,12 +1,11 @@
 """Step metrics against python-control's step_info on the same arrays, and segmentation."""
 
 import control
-import numpy as np
-import pytest
-
 from ebac_ros.core import EbacParams, segment_metrics, simulate_sampled, step_metrics
 from ebac_ros.core.metrics import batch_step_metrics
 from ebac_ros.preset import build_model, load_preset
+import numpy as np
+import pytest
 
 
 def _second_order(zeta, wn, t):

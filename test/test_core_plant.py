@@ -1,10 +1,9 @@
 """The plant: eq. (18)'s roots against eq. (17) and the matrix; eq. (15) from eq. (12)."""
 
+from ebac_ros.core import FlexibleJointPlant, psi
+from ebac_ros.core.plant import eq18_roots, PSI_MIN
 import numpy as np
 import pytest
-
-from ebac_ros.core import FlexibleJointPlant, psi
-from ebac_ros.core.plant import PSI_MIN, eq18_roots
 
 
 def test_psi_minimum_matches_the_papers_range():

@@ -3,11 +3,10 @@
 import math
 
 import control
-import numpy as np
-import pytest
-
 from ebac_ros.core import analyze_poles, bandwidth_eq5
 from ebac_ros.preset import build_model, load_preset
+import numpy as np
+import pytest
 
 F12S = [1, 201.735786, 10175.717]
 F34 = [1, 0.264214, 1.402798]

@@ -1,11 +1,10 @@
 """The preset files: paper = the embedded defaults; physical meets its stated limits."""
 
+from ebac_ros.core import analyze_poles, simulate_sampled, step_metrics
+from ebac_ros.preset import (build_controller, build_model, build_profile, defaults, load_preset,
+                             PARAMETERS)
 import numpy as np
 import pytest
-
-from ebac_ros.core import analyze_poles, simulate_sampled, step_metrics
-from ebac_ros.preset import (build_controller, build_model, build_profile, defaults,
-                             load_preset, PARAMETERS)
 
 
 def test_paper_file_equals_the_embedded_defaults():

@@ -2,13 +2,12 @@
 
 import math
 
+from ebac_ros.core import (EbacParams, evaluate, JointSimulator, simulate_batch,
+                           simulate_reference, simulate_sampled, step_metrics, StepProfile)
+from ebac_ros.preset import build_model, load_preset
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-from ebac_ros.core import (EbacParams, JointSimulator, StepProfile, evaluate, simulate_batch,
-                           simulate_reference, simulate_sampled, step_metrics)
-from ebac_ros.preset import build_model, load_preset
 
 
 @pytest.fixture(scope='module')

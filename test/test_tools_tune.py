@@ -2,11 +2,10 @@
 
 import json
 
-import pytest
-
-from ebac_ros.core import EbacParams, analyze_poles, simulate_sampled, step_metrics
+from ebac_ros.core import analyze_poles, EbacParams, simulate_sampled, step_metrics
 from ebac_ros.preset import build_model, load_preset
 from ebac_ros.tools import tune
+import pytest
 
 
 def test_tune_finds_admissible_gains_that_reproduce(capsys):

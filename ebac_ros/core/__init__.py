@@ -10,11 +10,11 @@ from ebac_ros.core.ebac import ControlOutput, EbacParams, evaluate, solve_error
 from ebac_ros.core.errors import EbacError, EbacValueError, NoRealSolutionError
 from ebac_ros.core.gain_laws import GainLaw, kp_law, kv_law
 from ebac_ros.core.loop import LoopModel
-from ebac_ros.core.metrics import StepMetrics, segment_metrics, step_metrics
+from ebac_ros.core.metrics import segment_metrics, step_metrics, StepMetrics
 from ebac_ros.core.plant import FlexibleJointPlant, psi
-from ebac_ros.core.poles import DominantPair, PoleReport, analyze_poles, bandwidth_eq5
-from ebac_ros.core.simulate import (JointSimulator, Run, StepProfile, simulate_batch,
-                                    simulate_reference, simulate_sampled)
+from ebac_ros.core.poles import analyze_poles, bandwidth_eq5, DominantPair, PoleReport
+from ebac_ros.core.simulate import (JointSimulator, Run, simulate_batch, simulate_reference,
+                                    simulate_sampled, StepProfile)
 
 __all__ = [
     'ControlOutput', 'DominantPair', 'Drive', 'EbacError', 'EbacParams', 'EbacValueError',

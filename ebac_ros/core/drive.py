@@ -10,12 +10,11 @@ drive, realized as G_c / (tau_c s + 1)^m with m = (#zeros - #poles) filter poles
 from dataclasses import dataclass, field
 from typing import List, Sequence, Tuple
 
+from ebac_ros.core.errors import EbacValueError, require_finite, require_positive
 import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 import scipy.signal
-
-from ebac_ros.core.errors import EbacValueError, require_finite, require_positive
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]

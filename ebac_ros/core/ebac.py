@@ -10,12 +10,11 @@ from dataclasses import dataclass, replace
 import math
 from typing import Any
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
 from ebac_ros.core.errors import (EbacValueError, NoRealSolutionError, require_choice,
                                   require_finite, require_positive)
 from ebac_ros.core.gain_laws import GainLaw, kp_law, kv_law
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 

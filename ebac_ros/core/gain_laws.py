@@ -33,10 +33,9 @@ name                   K_v(e)                             source
 from dataclasses import dataclass
 from typing import Callable, Dict, Tuple
 
+from ebac_ros.core.errors import require_choice
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ebac_ros.core.errors import require_choice
 
 FloatArray = NDArray[np.float64]
 Shape = Callable[[FloatArray, FloatArray], FloatArray]

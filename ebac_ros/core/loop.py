@@ -13,14 +13,13 @@ Two forms of the same loop:
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
+from ebac_ros.core.drive import Drive
+from ebac_ros.core.errors import EbacValueError, require_positive
+from ebac_ros.core.plant import FlexibleJointPlant
 import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 import scipy.signal
-
-from ebac_ros.core.drive import Drive
-from ebac_ros.core.errors import EbacValueError, require_positive
-from ebac_ros.core.plant import FlexibleJointPlant
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]

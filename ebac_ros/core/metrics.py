@@ -12,10 +12,9 @@ from dataclasses import dataclass
 import math
 from typing import List, Optional, Sequence, Tuple
 
+from ebac_ros.core.errors import EbacValueError, require_positive
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ebac_ros.core.errors import EbacValueError, require_positive
 
 FloatArray = NDArray[np.float64]
 

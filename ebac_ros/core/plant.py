@@ -8,10 +8,9 @@ from dataclasses import dataclass
 import math
 from typing import Tuple
 
+from ebac_ros.core.errors import require_finite, require_positive
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from ebac_ros.core.errors import require_finite, require_positive
 
 FloatArray = NDArray[np.float64]
 

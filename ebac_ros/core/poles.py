@@ -9,13 +9,12 @@ from dataclasses import dataclass
 import math
 from typing import Callable, Tuple
 
-import numpy as np
-from numpy.typing import NDArray
-import scipy.optimize
-
 from ebac_ros.core.errors import require_choice
 from ebac_ros.core.loop import LoopModel
 from ebac_ros.core.plant import psi as psi_of
+import numpy as np
+from numpy.typing import NDArray
+import scipy.optimize
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]

@@ -12,15 +12,13 @@ from dataclasses import dataclass
 import math
 from typing import Dict, Optional, Sequence, Tuple
 
+from ebac_ros.core.ebac import EbacParams, evaluate, solve_error
+from ebac_ros.core.errors import EbacValueError, require_choice, require_finite, require_positive
+from ebac_ros.core.loop import LoopModel
+from ebac_ros.core.metrics import batch_step_metrics
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
-
-from ebac_ros.core.ebac import EbacParams, evaluate, solve_error
-from ebac_ros.core.errors import (EbacValueError, require_choice, require_finite,
-                                  require_positive)
-from ebac_ros.core.loop import LoopModel
-from ebac_ros.core.metrics import batch_step_metrics
 
 FloatArray = NDArray[np.float64]
 

@@ -10,10 +10,9 @@ import json
 import math
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from ebac_ros.core import analyze_poles, LoopModel, PoleReport, step_metrics
 import numpy as np
 from numpy.typing import ArrayLike
-
-from ebac_ros.core import LoopModel, PoleReport, analyze_poles, step_metrics
 
 # The paper's numbers (Section 4.3, Figs. 10-13) and case-study.md's reproduced columns.
 PAPER = {

@@ -15,13 +15,12 @@ from pathlib import Path
 import sys
 from typing import Dict, List, Optional, Sequence
 
-import numpy as np
-
-from ebac_ros.core import (EbacParams, LoopModel, analyze_poles, simulate_reference,
+from ebac_ros.core import (analyze_poles, EbacParams, LoopModel, simulate_reference,
                            simulate_sampled, step_metrics)
 from ebac_ros.preset import build_controller, build_model, load_preset
 from ebac_ros.tools.figures import paper_figures
-from ebac_ros.tools.report import ReproductionResult, build_result, format_table
+from ebac_ros.tools.report import build_result, format_table, ReproductionResult
+import numpy as np
 
 # Fixed-gain baselines of case-study.md on the same loop, with its published numbers.
 BASELINES = (

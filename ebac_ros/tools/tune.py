@@ -20,11 +20,10 @@ import sys
 import time
 from typing import Dict, Optional, Sequence, Tuple
 
-import numpy as np
-
 from ebac_ros.core import EbacParams, LoopModel, simulate_batch
 from ebac_ros.core.errors import NoRealSolutionError
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
+import numpy as np
 
 
 @dataclass(frozen=True)
