@@ -271,6 +271,75 @@ def summary(path: PathLike) -> Any:
         return None
 
 
+# ---------------------------------------------------------------------------- streaming
+@dataclass(frozen=True)
+class MessageBatch:
+    """
+    The messages of one chunk (or of a run of unchunked message records), in file order.
+
+    ``messages`` holds (topic, log_time_ns, data); ``offset`` is the number of file bytes read
+    so far and ``size`` the file size, for progress reports.
+    """
+
+    messages: List[Tuple[str, int, bytes]]
+    offset: int
+    size: int
+
+
+#: Unchunked message records handed out per batch by :func:`iter_batches`.
+_LOOSE_BATCH = 4096
+
+
+def iter_batches(path: PathLike, topics: Optional[Iterable[str]] = None
+                 ) -> Iterator[MessageBatch]:
+    """
+    Yield the messages chunk by chunk, in file order, reading the file sequentially.
+
+    Memory stays bounded by one chunk whatever the length of the bag: records are read with
+    plain file reads (no memory map, whose touched pages would count as resident) and each
+    chunk is decompressed, handed out and dropped. Like :func:`scan` it needs no summary and
+    stops at a cut-off record (a killed recorder's last chunk); a corrupt chunk is skipped.
+    Messages are in file order, which is the recorder's reception order; within a topic that
+    is the order of its header stamps for the package's nodes.
+    """
+    wanted = None if topics is None else set(topics)
+    size = Path(path).stat().st_size
+    with open(path, 'rb') as stream:
+        if stream.read(8) != MAGIC:
+            raise EbacValueError('path', f'{path} is not an MCAP file (bad magic)')
+        result = ScanResult()
+        loose: List[Tuple[str, int, bytes]] = []
+        offset = 8
+        while True:
+            head = stream.read(9)
+            if len(head) < 9:
+                break
+            _opcode, length = _RECORD_HEAD.unpack_from(head, 0)
+            body = stream.read(length)
+            if len(body) < length:
+                break
+            offset += 9 + length
+            record = head + body
+            _last, done = _walk(record, 0, len(record), result, True, False, wanted)
+            if result.messages:
+                names = result.channels
+                batch = [(names[m[0]].topic, m[2], m[4]) for m in result.messages]
+                result.messages.clear()
+                if _opcode == OP_MESSAGE:
+                    loose.extend(batch)
+                    if len(loose) < _LOOSE_BATCH:
+                        continue
+                    batch, loose = loose, []
+                elif loose:
+                    yield MessageBatch(loose, offset, size)
+                    loose = []
+                yield MessageBatch(batch, offset, size)
+            if done:
+                break
+        if loose:
+            yield MessageBatch(loose, offset, size)
+
+
 # ---------------------------------------------------------------------------- raw access
 @dataclass(frozen=True)
 class RawMessages:
@@ -675,14 +744,38 @@ def read_parameter_events(path: PathLike, topic: str = '/parameter_events'
     New and changed parameters carry their value (Python bool/int/float/str/list); deleted
     parameters carry None. Deserialized with the rosbags Jazzy typestore (no rclpy).
     """
-    from ebac_ros.bag.schemas import typestore
-    store = typestore()
     events = []
     for _topic, _log_time, data in iter_raw(path, [topic]):
-        msg = _deserialize(store, data, 'rcl_interfaces/msg/ParameterEvent')
-        stamp_ns = int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec)
-        changes = [(p.name, _parameter_value(p.value))
-                   for p in list(msg.new_parameters) + list(msg.changed_parameters)]
-        changes += [(p.name, None) for p in msg.deleted_parameters]
-        events.append((stamp_ns, str(msg.node), changes))
+        event = decode_parameter_event(data)
+        changes = list(event.new) + list(event.changed)
+        changes += [(name, None) for name in event.deleted]
+        events.append((event.stamp_ns, event.node, changes))
     return events
+
+
+@dataclass(frozen=True)
+class ParameterEventRecord:
+    """
+    One rcl_interfaces/ParameterEvent as plain values.
+
+    ``new`` are the parameters a node declared, ``changed`` those set afterwards (e.g. by
+    ``ros2 param set``), both as (name, value); ``deleted`` the names of undeclared ones.
+    """
+
+    stamp_ns: int
+    node: str
+    new: Tuple[Tuple[str, Any], ...]
+    changed: Tuple[Tuple[str, Any], ...]
+    deleted: Tuple[str, ...]
+
+
+def decode_parameter_event(data: bytes) -> ParameterEventRecord:
+    """Decode one raw ParameterEvent (rosbags Jazzy typestore, no rclpy)."""
+    from ebac_ros.bag.schemas import typestore
+    msg = _deserialize(typestore(), data, 'rcl_interfaces/msg/ParameterEvent')
+    return ParameterEventRecord(
+        stamp_ns=int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec),
+        node=str(msg.node),
+        new=tuple((str(p.name), _parameter_value(p.value)) for p in msg.new_parameters),
+        changed=tuple((str(p.name), _parameter_value(p.value)) for p in msg.changed_parameters),
+        deleted=tuple(str(p.name) for p in msg.deleted_parameters))
