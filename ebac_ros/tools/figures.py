@@ -1,7 +1,7 @@
 """Figures like the paper's Figs. 10-13, from any run's time series (simulated or recorded)."""
 
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Any, Dict, List, Sequence, Tuple
 
 import matplotlib
 matplotlib.use('Agg')
@@ -12,6 +12,21 @@ from numpy.typing import ArrayLike  # noqa: E402
 
 def response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], title: str) -> Path:
     """Fig. 10: output y(t) (and error e(t)) of one or more runs."""
+    return marked_response_figure(path, runs, title, ())
+
+
+def _mark(ax: Any, markers: Sequence[Tuple[float, str]], text: bool) -> None:
+    for time_s, label in markers:
+        ax.axvline(time_s, color='tab:red', lw=0.8, ls='--')
+        if text and label:
+            ax.annotate(label, (time_s, 1.0), xycoords=('data', 'axes fraction'),
+                        xytext=(2, -2), textcoords='offset points', fontsize=7,
+                        color='tab:red', rotation=90, va='top')
+
+
+def marked_response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], title: str,
+                           markers: Sequence[Tuple[float, str]]) -> Path:
+    """Fig. 10 with vertical markers at given times (e.g. parameter changes in a bag)."""
     fig, (ax_y, ax_g) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for label, run in runs.items():
         ax_y.plot(run['t'], run['y'], label=label)
@@ -19,6 +34,8 @@ def response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], title: st
         ax_g.plot(run['t'], np.asarray(run['k_v']) * 10.0, '--', label=f'10 K_v {label}')
     first = next(iter(runs.values()))
     ax_y.plot(first['t'], first['r'], 'k:', lw=1, label='r')
+    _mark(ax_y, markers, True)
+    _mark(ax_g, markers, False)
     ax_y.set_ylabel('y = K_p(e) x3')
     ax_y.set_title(title)
     ax_y.grid(True)
@@ -27,6 +44,47 @@ def response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], title: st
     ax_g.set_ylabel('gains')
     ax_g.grid(True)
     ax_g.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def bandwidth_figure(path: Path, t: ArrayLike, bandwidth: ArrayLike, bandwidth_3db: ArrayLike,
+                     wn: ArrayLike, title: str,
+                     markers: Sequence[Tuple[float, str]] = ()) -> Path:
+    """Fig. 12: bandwidth (eq. 5 and exact -3 dB) and omega_n of the frozen loop against time."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.plot(t, bandwidth, label='bandwidth eq. (5)')
+    ax.plot(t, bandwidth_3db, '-.', label='bandwidth -3 dB')
+    ax.plot(t, wn, '--', label='omega_n')
+    _mark(ax, markers, True)
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('rad/s')
+    ax.set_title(title)
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def gains_figure(path: Path, t: ArrayLike, e: ArrayLike, k_p: ArrayLike, k_v: ArrayLike,
+                 title: str) -> Path:
+    """Gain trajectories K_p(e), K_v(e): against time and against the error."""
+    fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax_t.plot(t, k_p, label='K_p')
+    ax_t.plot(t, np.asarray(k_v) * 10.0, '--', label='10 K_v')
+    ax_t.set_xlabel('t (s)')
+    ax_t.set_title(title)
+    ax_t.grid(True)
+    ax_t.legend(fontsize=8)
+    ax_e.scatter(e, k_p, s=5, label='K_p')
+    ax_e.scatter(e, np.asarray(k_v) * 10.0, s=5, label='10 K_v')
+    ax_e.set_xlabel('error e')
+    ax_e.grid(True)
+    ax_e.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
