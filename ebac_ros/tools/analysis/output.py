@@ -1,0 +1,419 @@
+"""
+What ``ebac_analyze`` writes: the JSON object, ``report.md``, ``report.json`` and the figures.
+
+The JSON of a bag starts with the keys of ``ebac_reproduce --json`` (:class:`ReproductionResult`,
+for the bag's first step segment) and adds its own: ``source`` ('bag'), ``segments``,
+``pole_check``, ``parameters``, ``parameter_changes``, ``change_comparisons`` and more. Several
+bags add ``bags`` (one such object each) and ``comparison`` (their segments side by side).
+"""
+
+from dataclasses import asdict
+import json
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ebac_ros.tools.analysis.analyzer import BagAnalysis, nan_report, SegmentResult
+from ebac_ros.tools.analysis.parameters import changes_table, ParameterChange
+from ebac_ros.tools.report import build_result, format_table, ReproductionResult
+
+#: Segment metrics compared between bags and around parameter changes.
+COMPARED = (
+    ('rise_time_s', 'rise time 10-90 % (s)'),
+    ('settling_time_s', 'settling time (s)'),
+    ('overshoot_pct', 'overshoot (%)'),
+    ('final_value', 'final y'),
+    ('steady_state_error', 'steady-state error'),
+    ('peak_value', 'peak y'),
+    ('zeta_t0', 'zeta at the step'),
+    ('wn_t0_rad_s', 'omega_n at the step (rad/s)'),
+    ('bandwidth_t0_rad_s', 'bandwidth eq. (5) at the step (rad/s)'),
+    ('margin_t0_rad_s', 'stability margin at the step (rad/s)'),
+)
+RESULT_KEYS = tuple(ReproductionResult.__dataclass_fields__)
+
+
+def _plain(value: Any) -> Any:
+    """Return JSON-ready values (numpy scalars and arrays, complex numbers as [re, im])."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (complex, np.complexfloating)):
+        return [float(value.real), float(value.imag)]
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
+
+
+# ---------------------------------------------------------------------------- JSON
+def segment_dict(seg: SegmentResult) -> Dict[str, Any]:
+    """Return one segment as a JSON-ready dict."""
+    m = seg.metrics
+    r = seg.result
+    out: Dict[str, Any] = {
+        'index': seg.index, 'step_time_s': m.step_time_s, 'reference': m.reference,
+        'initial_value': m.initial_value, 'final_value': m.final_value,
+        'rise_time_s': m.rise_time_s, 'settling_time_s': m.settling_time_s,
+        'overshoot_pct': m.overshoot_pct, 'peak_value': m.peak_value,
+        'peak_time_s': m.peak_time_s, 'steady_state_error': m.steady_state_error,
+        'settling_band': m.settling_band, 'samples': seg.samples, 'duration_s': seg.duration_s,
+        'truncated': seg.truncated,
+        'poles_t0': r.poles_t0, 'poles_t05': r.poles_t05,
+        'dominant_t0': asdict(r.dominant_t0), 'dominant_t05': asdict(r.dominant_t05),
+        'margin_t0_rad_s': r.margin_t0_rad_s, 'margin_t05_rad_s': r.margin_t05_rad_s,
+        'pole_times_after_step_s': seg.report_times_s,
+        'zeta_t0': r.dominant_t0.zeta, 'wn_t0_rad_s': r.dominant_t0.wn_rad_s,
+        'bandwidth_t0_rad_s': r.dominant_t0.bandwidth_rad_s,
+        'controller': seg.controller, 'parameter_version': seg.version,
+        'changes_inside': [f'{c.node}.{c.name}' for c in seg.changes_inside],
+    }
+    return _plain(out)
+
+
+def _change_groups(changes: Sequence[ParameterChange]) -> List[Tuple[float,
+                                                                     List[ParameterChange]]]:
+    groups: Dict[float, List[ParameterChange]] = {}
+    for change in changes:
+        time_s = change.sample_time_s if change.sample_time_s is not None else change.stamp_s
+        groups.setdefault(round(time_s, 9), []).append(change)
+    return sorted(groups.items())
+
+
+def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
+    """Return, per parameter change time, the segments just before and after it compared."""
+    segments = [segment_dict(s) for s in analysis.segments]
+    params = analysis.parameters
+    out = []
+    for time_s, group in _change_groups(params.changes if params is not None else []):
+        before = [s for s in segments if s['step_time_s'] < time_s]
+        after = [s for s in segments if s['step_time_s'] >= time_s]
+        b = before[-1] if before else None
+        a = after[0] if after else None
+        metrics = {}
+        for key, _label in COMPARED:
+            vb = b[key] if b is not None else None
+            va = a[key] if a is not None else None
+            delta = va - vb if isinstance(va, float) and isinstance(vb, float) else None
+            metrics[key] = {'before': vb, 'after': va, 'delta': delta}
+        out.append({'time_s': time_s,
+                    'changes': [f'{c.node}.{c.name}: {c.old!r} -> {c.new!r}' for c in group],
+                    'before_segment': b['index'] if b is not None else None,
+                    'after_segment': a['index'] if a is not None else None,
+                    'metrics': metrics})
+    return out
+
+
+def _empty_result(preset: str) -> ReproductionResult:
+    nan = math.nan
+    return build_result('sampled', preset, [0.0, 1.0], [nan, nan], nan_report(), nan_report())
+
+
+def bag_dict(analysis: BagAnalysis) -> Dict[str, Any]:
+    """Return the JSON object of one bag: ReproductionResult keys first, then the extras."""
+    result = analysis.result or _empty_result(analysis.preset_label or analysis.options.preset)
+    out: Dict[str, Any] = dict(_plain(asdict(result)))
+    params = analysis.parameters
+    assert params is not None
+    counts = dict(analysis.all_counts) or dict(analysis.counts)
+    out.update({
+        'source': 'bag',
+        'bag': str(analysis.path),
+        'label': analysis.label,
+        'size_bytes': analysis.size_bytes,
+        'complete': analysis.complete,
+        'messages': counts,
+        'samples': analysis.samples,
+        'first_stamp_s': analysis.first_stamp_s,
+        'last_stamp_s': analysis.last_stamp_s,
+        'segments': [segment_dict(s) for s in analysis.segments],
+        'pole_check': _plain(analysis.pole_check),
+        'parameters': {
+            'preset': analysis.options.preset,
+            'matches_preset': params.matches_preset(),
+            'events': params.events,
+            'nodes': params.source_summary(),
+            'controller': _plain(params.controller_summary()),
+            'pole_model_monitor': params.pole_model(),
+        },
+        'parameter_changes': _plain(changes_table(params.changes)),
+        'change_comparisons': change_comparisons(analysis),
+        'monitor_summary': _monitor_summary(analysis),
+        'options': {'band': analysis.options.band,
+                    'max_segment_s': analysis.options.max_segment_s,
+                    'pole_check_max': analysis.options.pole_check_max},
+        'warnings': list(analysis.warnings),
+        'elapsed_s': analysis.elapsed_s,
+        'messages_read': analysis.messages_read,
+    })
+    return out
+
+
+def _monitor_summary(analysis: BagAnalysis) -> Dict[str, Any]:
+    dom = analysis.traces.get('dominant', {})
+    out: Dict[str, Any] = {'points_kept': int(len(dom.get('t', [])))}
+    for name in ('zeta', 'wn_rad_s', 'bandwidth_rad_s', 'bandwidth_3db_rad_s', 'margin_rad_s'):
+        values = np.asarray(dom.get(name, []), dtype=float)
+        values = values[np.isfinite(values)]
+        out[name] = ({'first': float(values[0]), 'last': float(values[-1]),
+                      'min': float(values.min()), 'max': float(values.max())}
+                     if len(values) else None)
+    return out
+
+
+def comparison(analyses: Sequence[BagAnalysis]) -> Dict[str, Any]:
+    """Return the segments of several bags side by side: one row per (segment, metric)."""
+    per_bag = [[segment_dict(s) for s in a.segments] for a in analyses]
+    n = max((len(s) for s in per_bag), default=0)
+    rows = []
+    for i in range(n):
+        for key, label in (('step_time_s', 'step time (s)'), ('reference', 'reference r'))\
+                + COMPARED:
+            rows.append({'segment': i, 'metric': key, 'label': label,
+                         'values': [s[i][key] if i < len(s) else None for s in per_bag]})
+    return {'bags': [a.label for a in analyses], 'paths': [str(a.path) for a in analyses],
+            'controllers': [_plain(s[0]['controller']) if s else None for s in per_bag],
+            'segments': [len(s) for s in per_bag], 'rows': rows}
+
+
+def full_json(analyses: Sequence[BagAnalysis]) -> Dict[str, Any]:
+    """Return the one JSON object of a run: the first bag's object, plus bags and comparison."""
+    bags = [bag_dict(a) for a in analyses]
+    top = dict(bags[0])
+    if len(analyses) > 1:
+        top['bags'] = bags
+        top['comparison'] = comparison(analyses)
+    return top
+
+
+def dumps(obj: Any) -> str:
+    """Return JSON text (NaN allowed, as ``ebac_reproduce --json`` writes it)."""
+    return json.dumps(obj, indent=2, sort_keys=True)
+
+
+# ---------------------------------------------------------------------------- Markdown
+def _fmt(value: Any) -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, bool):
+        return 'yes' if value else 'no'
+    if isinstance(value, float):
+        if math.isnan(value):
+            return 'n/a'
+        return f'{value:.5g}'
+    return str(value)
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """Return a Markdown table."""
+    lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+    lines += ['| ' + ' | '.join(_fmt(c) for c in row) + ' |' for row in rows]
+    return '\n'.join(lines)
+
+
+def _segments_table(segments: List[Dict[str, Any]]) -> str:
+    header = ('#', 'step (s)', 'r', 'y0', 'final y', 'rise (s)', 'settling (s)', 'overshoot %',
+              'peak y', 'zeta(0)', 'samples', 'cut', 'K_pf / K_vf / law', 'changes inside')
+    rows = []
+    for s in segments:
+        c = s['controller']
+        rows.append((s['index'], s['step_time_s'], s['reference'], s['initial_value'],
+                     s['final_value'], s['rise_time_s'], s['settling_time_s'],
+                     s['overshoot_pct'], s['peak_value'], s['zeta_t0'], s['samples'],
+                     s['truncated'], f'{_fmt(c.get("k_pf"))} / {_fmt(c.get("k_vf"))} / '
+                     f'{c.get("law")}', ', '.join(s['changes_inside']) or '-'))
+    return md_table(header, rows)
+
+
+def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[Path],
+                 out_dir: Path) -> str:
+    """Return the Markdown section of one bag."""
+    lines = [f'## Bag `{doc["label"]}`', '',
+             f'- file: `{doc["bag"]}` ({doc["size_bytes"] / 1e6:.2f} MB'
+             f'{"" if doc["complete"] else ", no summary: complete chunks read"})',
+             f'- samples (controller states): {doc["samples"]}, stamps '
+             f'{_fmt(doc["first_stamp_s"])} .. {_fmt(doc["last_stamp_s"])} s; read in '
+             f'{doc["elapsed_s"]:.2f} s ({doc["messages_read"]} messages)',
+             '- messages: ' + ', '.join(f'`{t}` {n}' for t, n in sorted(doc['messages'].items())),
+             '']
+    p = doc['parameters']
+    lines += ['### Parameters', '']
+    for node, info in p['nodes'].items():
+        text = f'- {node}: {info["source"]}'
+        if info['from_preset']:
+            text += (f' — **{len(info["from_preset"])} parameter(s) not in /parameter_events, '
+                     f'taken from preset `{p["preset"]}`**')
+        lines.append(text)
+    lines.append('- controller: ' + ', '.join(f'{k} = {_fmt(v)}'
+                                              for k, v in p['controller'].items()))
+    lines.append(f'- recorded values match preset `{p["preset"]}`: '
+                 f'{_fmt(p["matches_preset"])}; monitor pole model: {p["pole_model_monitor"]}')
+    lines.append('')
+    if analysis.result is not None:
+        lines += ['### First step against the paper (`ebac_reproduce --mode sampled` keys)', '',
+                  '```', format_table(analysis.result, f'bag {doc["label"]}, first step at '
+                                      f'{_fmt(doc["segments"][0]["step_time_s"])} s'), '```', '']
+    lines += ['### Step segments', '',
+              f'Band {doc["options"]["band"]:g}; a segment runs from its step to the next step '
+              f'or {doc["options"]["max_segment_s"]:g} s.', '']
+    lines += [_segments_table(doc['segments']) if doc['segments'] else 'No step found.', '']
+    lines += ['### Parameter changes', '']
+    if doc['parameter_changes']:
+        lines.append(md_table(('time (s)', 'node', 'parameter', 'old', 'new', 'kind',
+                               'event stamp (s)'),
+                              [(c['sample_time_s'], c['node'], c['name'], c['old'], c['new'],
+                                c['kind'], c['stamp_s']) for c in doc['parameter_changes']]))
+        for comp in doc['change_comparisons']:
+            lines += ['', f'Around t = {_fmt(comp["time_s"])} s ('
+                      + '; '.join(comp['changes']) + f'): segment {_fmt(comp["before_segment"])}'
+                      f' before, {_fmt(comp["after_segment"])} after', '']
+            lines.append(md_table(('metric', 'before', 'after', 'change'),
+                                  [(label, comp['metrics'][key]['before'],
+                                    comp['metrics'][key]['after'], comp['metrics'][key]['delta'])
+                                   for key, label in COMPARED]))
+    else:
+        lines.append('None recorded.')
+    lines.append('')
+    pc = doc['pole_check']
+    lines += ['### Pole check (monitor against analyze_poles on the recorded states)', '',
+              f'- checked {pc["checked"]} of {pc["monitor_messages"]} `/dpm_monitor/poles` '
+              f'messages (every {pc["stride"]}.), {pc["reevaluations"]} re-evaluations, '
+              f'{pc["unpaired"]} without a paired state, {pc["failed"]} failed',
+              f'- max relative difference of the poles: {_fmt(pc["max_relative_difference"])}'
+              f' (at t = {_fmt(pc["max_at_s"])} s); above {pc["tolerance"]:g}: '
+              f'{pc["mismatches"]}',
+              f'- dominant pair (zeta, omega_n, bandwidths, margin): '
+              f'{pc["dominant_checked"]} checked, max relative difference '
+              f'{_fmt(pc["dominant_max_relative_difference"])}', '']
+    ms = doc['monitor_summary']
+    rows = [(name, v['first'], v['last'], v['min'], v['max'])
+            for name, v in ms.items() if isinstance(v, dict)]
+    if rows:
+        lines += ['### Monitor trajectories', '',
+                  md_table(('quantity', 'first', 'last', 'min', 'max'), rows), '']
+    if figures:
+        lines += ['### Figures', '']
+        lines += [f'![{f.stem}]({f.relative_to(out_dir)})' for f in figures]
+        lines.append('')
+    if doc['warnings']:
+        lines += ['### Warnings', ''] + [f'- {w}' for w in doc['warnings']] + ['']
+    return '\n'.join(lines)
+
+
+def comparison_markdown(comp: Dict[str, Any]) -> str:
+    """Return the side-by-side table of several bags."""
+    header = ['segment', 'metric'] + [f'`{b}`' for b in comp['bags']]
+    rows: List[List[Any]] = [['-', 'controller'] + [
+        ('-' if c is None else f'{c.get("law")} K_pf {_fmt(c.get("k_pf"))} K_vf '
+         f'{_fmt(c.get("k_vf"))} alpha {_fmt(c.get("alpha"))} beta {_fmt(c.get("beta"))}')
+        for c in comp['controllers']]]
+    rows += [[r['segment'], r['label']] + list(r['values']) for r in comp['rows']]
+    return '\n'.join(['## Comparison', '', md_table(header, rows), ''])
+
+
+def write_report(out_dir: Path, analyses: Sequence[BagAnalysis],
+                 figures: Dict[str, List[Path]], extra_figures: Sequence[Path] = ()
+                 ) -> Tuple[Path, Path, Dict[str, Any]]:
+    """Write report.md and report.json; return their paths and the JSON object."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = full_json(analyses)
+    docs = doc.get('bags', [doc])
+    lines = ['# ebac_analyze report', '']
+    if len(analyses) > 1:
+        lines += [comparison_markdown(doc['comparison'])]
+        if extra_figures:
+            lines += [f'![{f.stem}]({f.relative_to(out_dir)})' for f in extra_figures] + ['']
+    for bag_doc, analysis in zip(docs, analyses):
+        lines.append(bag_markdown(bag_doc, analysis, figures.get(analysis.label, []), out_dir))
+    md_path = out_dir / 'report.md'
+    md_path.write_text('\n'.join(lines))
+    full = dict(doc)
+    full['figures'] = {label: [str(p.relative_to(out_dir)) for p in paths]
+                       for label, paths in figures.items()}
+    full['trajectories'] = {a.label: _plain(_trajectories(a)) for a in analyses}
+    json_path = out_dir / 'report.json'
+    json_path.write_text(dumps(full))
+    return md_path, json_path, doc
+
+
+def _trajectories(analysis: BagAnalysis) -> Dict[str, Any]:
+    """Return the decimated monitor and gain trajectories (for plotting elsewhere)."""
+    dom = analysis.traces.get('dominant', {})
+    resp = analysis.traces.get('response', {})
+    return {'monitor': {k: np.asarray(v).tolist() for k, v in dom.items()},
+            'response': {k: np.asarray(v).tolist() for k, v in resp.items()}}
+
+
+def figure_markers(analysis: BagAnalysis) -> List[Tuple[float, str]]:
+    """Return (time, label) of the parameter changes, for the figures."""
+    params = analysis.parameters
+    if params is None:
+        return []
+    return [(time_s, ', '.join(f'{c.name}={c.new}' for c in group)[:40])
+            for time_s, group in _change_groups(params.changes)]
+
+
+def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
+    """Write Figs. 10-13 of one bag (response, pole map, bandwidth, damping) and the gains."""
+    from ebac_ros.tools import figures as fig
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prefix = _safe(analysis.label)
+    resp = analysis.traces.get('response', {})
+    poles = analysis.traces.get('poles', {})
+    dom = analysis.traces.get('dominant', {})
+    markers = figure_markers(analysis)
+    paths = []
+    if len(resp.get('t', [])) >= 2:
+        runs: Dict[str, Dict[str, Any]] = {analysis.label: dict(resp)}
+        paths.append(fig.marked_response_figure(
+            out_dir / f'{prefix}_fig10_response.png', runs,
+            f'Step response from the bag (Fig. 10): {analysis.label}', markers))
+        paths.append(fig.gains_figure(out_dir / f'{prefix}_gains.png', resp['t'], resp['e'],
+                                      resp['k_p'], resp['k_v'],
+                                      f'E-BAC gains K_p(e), K_v(e): {analysis.label}'))
+    if len(poles.get('t', [])) >= 1:
+        rows = [row[np.isfinite(row)] for row in poles['poles']]
+        paths.append(fig.pole_map_figure(out_dir / f'{prefix}_fig11a_poles.png', poles['t'],
+                                         rows, 'Dynamic pole motion from the monitor (Fig. 11a)',
+                                         analysis.model_zeros))
+    if len(dom.get('t', [])) >= 1:
+        paths.append(fig.bandwidth_figure(
+            out_dir / f'{prefix}_fig12_bandwidth.png', dom['t'], dom['bandwidth_rad_s'],
+            dom['bandwidth_3db_rad_s'], dom['wn_rad_s'],
+            'Bandwidth of the frozen loop (Fig. 12)', markers))
+        paths.append(fig.damping_figure(out_dir / f'{prefix}_fig13_damping.png', dom['t'],
+                                        dom['e'], dom['zeta'], dom['wn_rad_s'],
+                                        dom['bandwidth_rad_s'],
+                                        'Damping ratio vs error (Fig. 13)'))
+    return paths
+
+
+def comparison_figure(out_dir: Path, analyses: Sequence[BagAnalysis]) -> Optional[Path]:
+    """Write the first step of every bag in one Fig. 10 (time from each bag's first step)."""
+    from ebac_ros.tools import figures as fig
+
+    runs: Dict[str, Dict[str, Any]] = {}
+    for a in analyses:
+        resp = a.traces.get('response', {})
+        if not a.segments or len(resp.get('t', [])) < 2:
+            continue
+        seg = a.segments[0]
+        t0 = seg.metrics.step_time_s
+        keep = (resp['t'] >= t0) & (resp['t'] <= t0 + seg.duration_s)
+        runs[a.label] = {k: np.asarray(v)[keep] for k, v in resp.items()}
+        runs[a.label]['t'] = runs[a.label]['t'] - t0
+    if len(runs) < 1:
+        return None
+    return fig.response_figure(out_dir / 'comparison_fig10_response.png', runs,
+                               'First step of each bag (Fig. 10)')
+
+
+def _safe(label: str) -> str:
+    return ''.join(ch if ch.isalnum() or ch in '-_.' else '_' for ch in label)

@@ -1,0 +1,145 @@
+"""
+``ebac_analyze``: step metrics, dynamic poles and parameter changes of recorded bags.
+
+Each bag (an MCAP file, or a rosbag2 folder of them) is streamed once with bounded memory. The
+report holds, per step of the reference: the step metrics of the controller state's y, the
+poles recomputed at the step and 0.5 s after it from the recorded states and parameters; the
+check of every monitor pole message against :func:`ebac_ros.core.analyze_poles` on the same
+recorded states; the parameter changes on /parameter_events and the segments around them;
+Figs. 10-13 from the recorded trajectories. Several bags are compared side by side.
+
+Examples
+--------
+ebac_analyze bags/ebac_demo_20250101_120000.mcap
+ebac_analyze run.mcap --json > run.json
+ebac_analyze ebac.mcap fixed.mcap --out compare/ --band 0.02
+
+"""
+
+import argparse
+from pathlib import Path
+import sys
+from typing import List, Optional, Sequence
+
+from ebac_ros.core.errors import EbacError
+from ebac_ros.tools.analysis.analyzer import DEFAULT_POLE_CHECK_MAX
+
+
+def default_out_dir(bags: Sequence[Path]) -> Path:
+    """Return ``<stem>_analysis`` (one bag) or ``<stem>_vs_<stem>..._analysis`` (several)."""
+    stems = [b.stem if b.suffix == '.mcap' else b.name for b in bags]
+    if len(stems) == 1:
+        name = stems[0]
+    elif len(stems) == 2:
+        name = f'{stems[0]}_vs_{stems[1]}'
+    else:
+        name = f'{stems[0]}_and_{len(stems) - 1}_more'
+    return bags[0].resolve().parent / f'{name}_analysis'
+
+
+def _labels(bags: Sequence[Path]) -> List[str]:
+    labels = [b.stem if b.suffix == '.mcap' else b.name for b in bags]
+    seen: dict = {}
+    out = []
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f'{label}_{seen[label]}')
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    parser = argparse.ArgumentParser(
+        prog='ebac_analyze', description=__doc__.strip().splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='The --json object has the keys of ebac_reproduce --json for the first step, '
+               'plus source, segments, pole_check, parameters, parameter_changes, ...')
+    parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
+                        help='MCAP file or rosbag2 folder')
+    parser.add_argument('--json', action='store_true',
+                        help='print one JSON object on stdout')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='folder for report.md, report.json and figures '
+                             '(default <bag stem>_analysis next to the bag)')
+    parser.add_argument('--preset', default='paper',
+                        help='preset for parameters missing from /parameter_events')
+    parser.add_argument('--band', type=float, default=0.02, help='settling band (0.02 = 2 %%)')
+    parser.add_argument('--max-segment-s', type=float, default=10.0,
+                        help='longest step segment analyzed (s after its step)')
+    parser.add_argument('--pole-check-max', type=int, default=DEFAULT_POLE_CHECK_MAX,
+                        help='recompute at most this many monitor messages, spread evenly over '
+                             'the bag (0: every one; default %(default)s)')
+    parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
+    parser.add_argument('--no-report', action='store_true',
+                        help='write neither report files nor figures (with --json)')
+    parser.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``ebac_analyze``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.band > 0:
+        parser.error('--band must be > 0')
+    if not args.max_segment_s > 0:
+        parser.error('--max-segment-s must be > 0')
+    from ebac_ros.tools.analysis import output
+    from ebac_ros.tools.analysis.analyzer import AnalysisOptions, analyze_bag
+
+    analyses = []
+    try:
+        for bag, label in zip(args.bags, _labels(args.bags)):
+            options = AnalysisOptions(preset=args.preset, band=args.band,
+                                      max_segment_s=args.max_segment_s,
+                                      pole_check_max=max(0, args.pole_check_max),
+                                      progress=None if args.quiet else sys.stderr, label=label)
+            analyses.append(analyze_bag(bag, options))
+            for warning in analyses[-1].warnings:
+                print(f'ebac_analyze: {label}: {warning}', file=sys.stderr)
+    except (EbacError, OSError) as err:
+        print(f'ebac_analyze: error: {err}', file=sys.stderr)
+        return 2
+    doc = output.full_json(analyses)
+    if not args.no_report:
+        out_dir = args.out or default_out_dir(args.bags)
+        figures = {}
+        extra = []
+        if not args.no_figures:
+            for analysis in analyses:
+                figures[analysis.label] = output.bag_figures(out_dir, analysis)
+            if len(analyses) > 1:
+                path = output.comparison_figure(out_dir, analyses)
+                extra = [path] if path is not None else []
+        md_path, _json_path, doc = output.write_report(out_dir, analyses, figures, extra)
+        print(f'ebac_analyze: report in {md_path.parent}/ (report.md, report.json'
+              f'{", figures" if figures else ""})', file=sys.stderr)
+    if args.json:
+        print(output.dumps(doc))
+    else:
+        print(_text_summary(doc, analyses))
+    return 0
+
+
+def _text_summary(doc: dict, analyses: list) -> str:
+    from ebac_ros.tools.analysis import output
+    from ebac_ros.tools.report import format_table
+
+    lines = []
+    for bag_doc, analysis in zip(doc.get('bags', [doc]), analyses):
+        lines.append(f'bag {bag_doc["label"]}: {bag_doc["samples"]} samples, '
+                     f'{len(bag_doc["segments"])} step segment(s), '
+                     f'{len(bag_doc["parameter_changes"])} parameter change(s)')
+        if analysis.result is not None:
+            lines.append(format_table(analysis.result, 'first step (ebac_reproduce keys)'))
+        pc = bag_doc['pole_check']
+        lines.append(f'pole check: {pc["checked"]} monitor messages recomputed, max relative '
+                     f'difference {pc["max_relative_difference"]:.3g}')
+        lines.append('')
+    if 'comparison' in doc:
+        lines.append(output.comparison_markdown(doc['comparison']))
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
