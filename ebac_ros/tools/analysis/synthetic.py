@@ -1,0 +1,381 @@
+"""
+Synthetic bags of the sampled loop, for tests and benchmarks (no rclpy needed).
+
+:func:`sampled_run` is the sampled loop of :func:`ebac_ros.core.simulate_sampled` (the same
+:class:`~ebac_ros.core.JointSimulator` and :func:`~ebac_ros.core.evaluate` calls) with a
+reference schedule and the controller node's fallback to fixed gains where the E-BAC's error
+equation has no real root (a step down). :class:`RunBagWriter` writes such a run as the nodes
+publish it: joint states, controller states, commands, the monitor's poles and dominant pair
+every ``monitor_period_s`` (from :func:`~ebac_ros.core.analyze_poles`), parameter events,
+interleaved per sample as a recorder receives them. Messages are little-endian CDR, built from
+one template per layout and patched with numpy, so long bags are quick to make.
+"""
+
+import math
+from pathlib import Path
+import struct
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ebac_ros.bag import BagWriter
+from ebac_ros.core import (analyze_poles, EbacParams, evaluate, JointSimulator, LoopModel,
+                           NoRealSolutionError, Run)
+from ebac_ros.tools.analysis.decode import DOMINANT_NAMES, JOINT_NAMES, STATE_NAMES
+
+NS = 1_000_000_000
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+STATE_COLUMNS = STATE_NAMES
+
+
+# ---------------------------------------------------------------------------- the loop
+def sampled_run(model: LoopModel, params: EbacParams, t_end_s: float, dt_s: float = 1e-3,
+                steps: Sequence[Tuple[float, float]] = ((0.0, 1.0),), substeps: int = 1,
+                params_changes: Sequence[Tuple[float, EbacParams]] = ()) -> Run:
+    """
+    Simulate the sampled loop with a piecewise-constant reference.
+
+    ``steps`` are (time_s, r) from which time r holds (r = 0 before the first);
+    ``params_changes`` (time_s, params) switch the controller from that sample on. Where the
+    E-BAC's error equation has no real root the sample uses fixed gains, as the controller
+    node does. With the single step (0, 1) this is :func:`simulate_sampled` exactly.
+    """
+    sim = JointSimulator(model, dt_s, substeps)
+    changes = sorted(params_changes, key=lambda c: c[0])
+    fallback = params.with_changes(law='fixed')
+    n = int(round(t_end_s / dt_s)) + 1
+    cols = {k: np.empty(n) for k in STATE_COLUMNS}
+    t = np.empty(n)
+    x = np.empty((n, 4))
+    schedule = sorted(steps)
+    for k in range(n):
+        t[k] = sim.t_s
+        x[k] = sim.x
+        while changes and t[k] >= changes[0][0] - 1e-12:
+            params = changes.pop(0)[1]
+            fallback = params.with_changes(law='fixed')
+        r = 0.0
+        for time_s, value in schedule:
+            if t[k] >= time_s - 1e-12:
+                r = value
+        try:
+            out = evaluate(params, r, sim.x[2], sim.x[3])
+        except NoRealSolutionError:
+            out = evaluate(fallback, r, sim.x[2], sim.x[3])
+        for name in cols:
+            cols[name][k] = float(getattr(out, name))
+        sim.step(float(out.v))
+    return Run(t=t, x=x, **cols)
+
+
+def monitor_indices(t: np.ndarray, period_s: float) -> np.ndarray:
+    """Return the samples the monitor publishes: the first, then each >= last + period."""
+    if period_s <= 0:
+        return np.arange(len(t))
+    stamps = np.round(np.asarray(t) * NS).astype(np.int64)
+    period_ns = int(round(period_s * NS))
+    out = []
+    last = None
+    for i, s in enumerate(stamps):
+        if last is None or s >= last + period_ns:
+            out.append(i)
+            last = s
+    return np.asarray(out, dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------- CDR
+def _align(n: int, size: int) -> int:
+    return (n + size - 1) & ~(size - 1)
+
+
+class JointStateCdr:
+    """
+    Little-endian CDR of sensor_msgs/JointState messages of one layout, many at once.
+
+    Parameters
+    ----------
+    names
+        The name array.
+    counts
+        Lengths of position, velocity, effort.
+
+    """
+
+    def __init__(self, names: Sequence[str], counts: Tuple[int, int, int],
+                 frame_id: str = '') -> None:
+        body = bytearray(struct.pack('<iI', 0, 0))
+        text = frame_id.encode() + b'\0'
+        body += struct.pack('<I', len(text)) + text
+        body += b'\0' * (_align(len(body), 4) - len(body))
+        body += struct.pack('<I', len(names))
+        for name in names:
+            text = name.encode() + b'\0'
+            body += b'\0' * (_align(len(body), 4) - len(body))
+            body += struct.pack('<I', len(text)) + text
+        self.offsets = []
+        for count in counts:
+            body += b'\0' * (_align(len(body), 4) - len(body))
+            body += struct.pack('<I', count)
+            if count:
+                body += b'\0' * (_align(len(body), 8) - len(body))
+            self.offsets.append(4 + len(body))
+            body += b'\0' * (8 * count)
+        self.template = np.frombuffer(b'\x00\x01\x00\x00' + bytes(body), dtype=np.uint8)
+        self.counts = counts
+
+    def encode(self, stamp_ns: np.ndarray, position: Optional[np.ndarray] = None,
+               velocity: Optional[np.ndarray] = None,
+               effort: Optional[np.ndarray] = None) -> List[bytes]:
+        """Return one message per stamp (arrays are [n, count])."""
+        n = len(stamp_ns)
+        rows = np.tile(self.template, (n, 1))
+        sec, nanosec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), NS)
+        rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(n, 4)
+        rows[:, 8:12] = nanosec.astype('<u4').view(np.uint8).reshape(n, 4)
+        for values, offset, count in zip((position, velocity, effort), self.offsets,
+                                         self.counts):
+            if count and values is not None:
+                block = np.ascontiguousarray(np.asarray(values, dtype='<f8').reshape(n, count))
+                rows[:, offset:offset + 8 * count] = block.view(np.uint8)
+        return [row.tobytes() for row in rows]
+
+
+def float64_multiarray_cdr(values: np.ndarray) -> List[bytes]:
+    """Return little-endian CDR of std_msgs/Float64MultiArray with data = each row."""
+    values = np.atleast_2d(np.asarray(values, dtype='<f8'))
+    n, k = values.shape
+    head = b'\x00\x01\x00\x00' + struct.pack('<III', 0, 0, k) + (b'\0' * 4 if k else b'')
+    rows = np.tile(np.frombuffer(head + b'\0' * (8 * k), dtype=np.uint8), (n, 1))
+    rows[:, len(head):] = np.ascontiguousarray(values).view(np.uint8)
+    return [row.tobytes() for row in rows]
+
+
+_PARAMETER_TYPES = {bool: 1, int: 2, float: 3, str: 4}
+
+
+def parameter_event_cdr(stamp_ns: int, node: str, new: Optional[Mapping[str, Any]] = None,
+                        changed: Optional[Mapping[str, Any]] = None) -> bytes:
+    """Return the CDR of an rcl_interfaces/ParameterEvent (rosbags Jazzy typestore)."""
+    from ebac_ros.bag.schemas import typestore
+    store = typestore()
+    types = store.types
+
+    def value(v: Any) -> Any:
+        fields: Dict[str, Any] = dict(
+            type=0, bool_value=False, integer_value=0, double_value=0.0, string_value='',
+            byte_array_value=np.zeros(0, np.uint8), bool_array_value=np.zeros(0, bool),
+            integer_array_value=np.zeros(0, np.int64),
+            double_array_value=np.zeros(0, np.float64), string_array_value=[])
+        if isinstance(v, (list, tuple, np.ndarray)):
+            items = list(v)
+            if all(isinstance(i, str) for i in items) and items:
+                fields.update(type=9, string_array_value=items)
+            elif all(isinstance(i, bool) for i in items) and items:
+                fields.update(type=6, bool_array_value=np.array(items, dtype=bool))
+            elif all(isinstance(i, int) and not isinstance(i, bool) for i in items) and items:
+                fields.update(type=7, integer_array_value=np.array(items, dtype=np.int64))
+            else:
+                fields.update(type=8, double_array_value=np.array(items, dtype=np.float64))
+        else:
+            kind = _PARAMETER_TYPES[type(v)]
+            key = {1: 'bool_value', 2: 'integer_value', 3: 'double_value',
+                   4: 'string_value'}[kind]
+            fields.update(type=kind, **{key: v})
+        return types['rcl_interfaces/msg/ParameterValue'](**fields)
+
+    def params(items: Optional[Mapping[str, Any]]) -> List[Any]:
+        return [types['rcl_interfaces/msg/Parameter'](name=k, value=value(v))
+                for k, v in dict(items or {}).items()]
+
+    sec, nanosec = divmod(int(stamp_ns), NS)
+    event = types['rcl_interfaces/msg/ParameterEvent'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec), node=node,
+        new_parameters=params(new), changed_parameters=params(changed), deleted_parameters=[])
+    return bytes(store.serialize_cdr(event, 'rcl_interfaces/msg/ParameterEvent'))
+
+
+# ---------------------------------------------------------------------------- bags
+class RunBagWriter:
+    """
+    Write runs of the sampled loop into a bag, as the nodes publish and a recorder stores them.
+
+    Parameters
+    ----------
+    path
+        The new ``.mcap`` file.
+    model
+        Loop model for the monitor's poles.
+    monitor_period_s
+        Monitor period (0: every sample; None: no monitor topics).
+    commands
+        Also write ``/effort_controller/commands``.
+    log_offset_ns
+        Log time = stamp + this (the recorder's clock against sim time).
+
+    """
+
+    TOPICS = {
+        '/joint_states': JOINT_STATE,
+        '/ebac_controller/state': JOINT_STATE,
+        '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+        '/dpm_monitor/poles': JOINT_STATE,
+        '/dpm_monitor/dominant': JOINT_STATE,
+        '/parameter_events': 'rcl_interfaces/msg/ParameterEvent',
+    }
+
+    def __init__(self, path: Any, model: LoopModel, monitor_period_s: Optional[float] = 0.01,
+                 commands: bool = True, log_offset_ns: int = 1_700_000_000 * NS,
+                 pole_model: str = 'realizable', **writer_kwargs: Any) -> None:
+        from ebac_ros.bag import qos_profiles_yaml
+        self.writer = BagWriter(Path(path), **writer_kwargs)
+        qos = qos_profiles_yaml([{
+            'history': 'keep_last', 'depth': 1000, 'reliability': 'reliable',
+            'durability': 'volatile', 'deadline': 0, 'lifespan': 0,
+            'liveliness': 'automatic', 'liveliness_lease_duration': 0,
+            'avoid_ros_namespace_conventions': False}])
+        for topic, type_name in self.TOPICS.items():
+            if topic == '/effort_controller/commands' and not commands:
+                continue
+            if topic.startswith('/dpm_monitor') and monitor_period_s is None:
+                continue
+            self.writer.add_topic(topic, type_name, qos)
+        self.model = model
+        self.monitor_period_s = monitor_period_s
+        self.commands = commands
+        self.log_offset_ns = int(log_offset_ns)
+        self.pole_model = pole_model
+        self._joint = JointStateCdr(JOINT_NAMES, (2, 2, 2))
+        self._state = JointStateCdr(STATE_NAMES, (len(STATE_NAMES), 0, 0))
+        self._dominant = JointStateCdr(DOMINANT_NAMES, (len(DOMINANT_NAMES), 0, 0))
+        self._poles: Dict[int, JointStateCdr] = {}
+
+    def parameter_event(self, stamp_ns: int, node: str, new: Optional[Mapping[str, Any]] = None,
+                        changed: Optional[Mapping[str, Any]] = None,
+                        log_ns: Optional[int] = None) -> None:
+        """Write one ParameterEvent (log time: stamp + offset unless given)."""
+        self.writer.write('/parameter_events', parameter_event_cdr(stamp_ns, node, new, changed),
+                          self.log_offset_ns + stamp_ns if log_ns is None else log_ns)
+
+    def declare(self, values: Mapping[str, Mapping[str, Any]], stamp_ns: int = 0) -> None:
+        """Write the nodes' declarations ({node: {param: value}}) as new_parameters events."""
+        for node, params in values.items():
+            self.parameter_event(stamp_ns, f'/{node}', new=_plain_params(params))
+
+    def pole_messages(self, run: Run, indices: np.ndarray) -> Tuple[List[bytes], List[bytes]]:
+        """Return (poles, dominant) messages of ``run`` at the samples ``indices``."""
+        from ebac_ros.tools.analysis.parameters import _cached
+        model = _cached(self.model)
+        poles_msgs: List[bytes] = []
+        dominant: List[List[float]] = []
+        stamps = np.round(run.t[indices] * NS).astype(np.int64)
+        for i, stamp in zip(indices, stamps):
+            report = analyze_poles(model, float(run.k_p[i]), float(run.k_v[i]),
+                                   float(run.x[i, 2]), self.pole_model)
+            k = len(report.poles)
+            enc = self._poles.get(k)
+            if enc is None:
+                enc = self._poles[k] = JointStateCdr([f'p{j}' for j in range(k)], (k, k, 0))
+            poles_msgs += enc.encode(np.array([stamp]), report.poles.real[None, :],
+                                     report.poles.imag[None, :])
+            d = report.dominant
+            dominant.append([d.zeta, d.wn_rad_s, d.bandwidth_rad_s, d.bandwidth_3db_rad_s,
+                             report.margin_rad_s])
+        dom_msgs = self._dominant.encode(stamps, np.array(dominant).reshape(-1, 5))
+        return poles_msgs, dom_msgs
+
+    def write_run(self, run: Run, time_offset_s: float = 0.0,
+                  monitor: Optional[Tuple[np.ndarray, List[bytes], List[bytes]]] = None,
+                  events: Sequence[Tuple[float, str, Mapping[str, Any]]] = ()) -> None:
+        """
+        Write every sample of ``run`` (stamps shifted by ``time_offset_s``), interleaved.
+
+        ``monitor`` is (sample indices, poles messages, dominant messages) computed before
+        (e.g. once for a run written many times); by default they are computed here.
+        ``events`` are (time_s, node, {param: new value}) changes, written before the sample
+        at that time.
+        """
+        n = len(run.t)
+        stamps = np.round((run.t + time_offset_s) * NS).astype(np.int64)
+        tau = np.zeros(n)
+        joint = self._joint.encode(stamps, np.column_stack([run.x[:, 0], run.x[:, 2]]),
+                                   np.column_stack([run.x[:, 1], run.x[:, 3]]),
+                                   np.column_stack([tau, tau]))
+        state = self._state.encode(stamps, np.column_stack([getattr(run, c)
+                                                            for c in STATE_COLUMNS]))
+        commands = float64_multiarray_cdr(run.v[:, None]) if self.commands else None
+        mon: Dict[int, Tuple[bytes, bytes]] = {}
+        if self.monitor_period_s is not None:
+            if monitor is None:
+                idx = monitor_indices(run.t, self.monitor_period_s)
+                monitor = (idx,) + self.pole_messages(run, idx)
+            idx, poles_msgs, dom_msgs = monitor
+            if time_offset_s:
+                poles_msgs = [_restamp(m, s) for m, s in zip(poles_msgs, stamps[idx])]
+                dom_msgs = [_restamp(m, s) for m, s in zip(dom_msgs, stamps[idx])]
+            mon = {int(i): (p, d) for i, p, d in zip(idx, poles_msgs, dom_msgs)}
+        pending = sorted(events)
+        write = self.writer.write
+        base = self.log_offset_ns
+        for k in range(n):
+            log = base + int(stamps[k])
+            while pending and pending[0][0] <= run.t[k] + time_offset_s + 1e-12:
+                time_s, node, changed = pending.pop(0)
+                self.parameter_event(int(round(time_s * NS)), node,
+                                     changed=_plain_params(changed), log_ns=log)
+            write('/joint_states', joint[k], log + 100_000)
+            write('/ebac_controller/state', state[k], log + 200_000)
+            if commands is not None:
+                write('/effort_controller/commands', commands[k], log + 210_000)
+            if k in mon:
+                write('/dpm_monitor/poles', mon[k][0], log + 300_000)
+                write('/dpm_monitor/dominant', mon[k][1], log + 310_000)
+
+    def close(self) -> None:
+        """Finish the bag (summary, statistics, metadata)."""
+        self.writer.close()
+
+
+def _restamp(data: bytes, stamp_ns: int) -> bytes:
+    sec, nanosec = divmod(int(stamp_ns), NS)
+    return data[:4] + struct.pack('<iI', sec, nanosec) + data[12:]
+
+
+def _plain_params(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """Return parameters as ParameterEvent values (ints stay ints, as rclpy declares them)."""
+    out = {}
+    for name, value in params.items():
+        if isinstance(value, float) and math.isinf(value):
+            value = 1e300
+        out[name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def periodic_bag(path: Any, duration_s: float, step_every_s: float = 2.0,
+                 preset: str = 'paper', dt_s: float = 1e-3,
+                 monitor_period_s: Optional[float] = 0.01, **writer_kwargs: Any) -> Path:
+    """
+    Write a long bag of the preset's sampled loop with a reference step every ``step_every_s``.
+
+    The reference alternates 1, 0, 1, ... (steps down use the fixed-gain fallback). One period
+    (an up and a down step) is simulated and written again shifted in time: the loop is at rest
+    again (to 1e-15) at the end of the period, so the tiles join as one run would. The nodes'
+    declarations of the preset come first on /parameter_events.
+    """
+    from ebac_ros.preset import build_controller, build_model, load_preset
+    values = load_preset(preset)
+    model = build_model(values['joint_sim'])
+    params = build_controller(values['ebac_controller'])
+    period_s = 2.0 * step_every_s
+    run = sampled_run(model, params, period_s - dt_s, dt_s,
+                      steps=[(0.0, 1.0), (step_every_s, 0.0)])
+    writer = RunBagWriter(path, model, monitor_period_s, **writer_kwargs)
+    writer.declare({k: values[k] for k in ('joint_sim', 'ebac_controller', 'dpm_monitor')})
+    monitor = None
+    if monitor_period_s is not None:
+        idx = monitor_indices(run.t, monitor_period_s)
+        monitor = (idx,) + writer.pole_messages(run, idx)
+    tiles = int(math.ceil(duration_s / period_s - 1e-9))
+    for i in range(tiles):
+        writer.write_run(run, time_offset_s=i * period_s, monitor=monitor)
+    writer.close()
+    return Path(path)
