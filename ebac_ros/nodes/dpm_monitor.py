@@ -99,6 +99,12 @@ class DpmMonitor(TableParameters, Node):
                                              for k in GAIN_KEYS}
         self._gains: EbacParams = build_controller(self._gain_values)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.get_parameter('use_sim_time').value:
+            # Everything this node publishes carries the stamp of the sample it describes, so
+            # it needs no clock; following /clock would cost a callback per sample.
+            self.set_parameters([Parameter('use_sim_time', value=False)])
+            self.get_logger().info('stamps are sample stamps: /clock is not followed '
+                                   '(use_sim_time ignored)')
 
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)
         self._dominant_pub = self.create_publisher(JointState, '~/dominant', DATA_QOS)
@@ -358,7 +364,9 @@ class DpmMonitor(TableParameters, Node):
         if report is not None:
             status.values.append(KeyValue(key='margin_rad_s', value=f'{report.margin_rad_s:g}'))
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        last_ns = self._last_published_ns
+        array.header.stamp = (conv.ns_to_stamp(last_ns) if last_ns is not None
+                              else self.get_clock().now().to_msg())
         self._diagnostics_pub.publish(array)
 
 

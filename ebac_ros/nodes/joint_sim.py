@@ -12,14 +12,18 @@ per command, the same arithmetic as :func:`ebac_ros.core.simulate_sampled`) and 
 ``clock_mode: lockstep``: sample k is published at sim time k * period_s (``/clock`` first,
 then the joint state), then the node waits for the command and advances one sample; so a
 lockstep run is exactly ``simulate_sampled``. A command missing after ``lockstep_timeout_s`` of
-wall time is counted as missed and the last command is held. Before the first sample the node
-waits until ``wait_for_subscribers`` subscriptions on ``/joint_states`` are matched and a command
-publisher is (then ``start_delay_s``); ``duration_s`` > 0 ends the run after that much sim time
-and the process exits with code 0.
+wall time is counted as missed and the last command is held.
 
 ``clock_mode: realtime``: a wall-clock timer at ``period_s``; stamps are the node clock's time;
 the last command is held, and the drive input goes to 0 once it is older than
-``command_timeout_s``.
+``command_timeout_s``. The joint does not wait for a late timer: a tick advances the simulation
+to the sample due at that wall time (the skipped samples are counted, not published).
+
+In both modes the node waits before the first sample until ``wait_for_subscribers``
+subscriptions on ``/joint_states`` are matched and a command publisher is (then
+``start_delay_s``); ``duration_s`` > 0 ends the run after that much sim time and the process
+exits with code 0. In lockstep mode the node is the clock: it does not follow ``/clock`` even with
+``use_sim_time`` set (its stamps are the sample times).
 
 The effort of motor_joint is the drive output at the sample instant with the command held so
 far (the new command acts from that instant on).
@@ -71,6 +75,7 @@ EVENT_DIAGNOSTICS_MIN_S = 0.2
 WAIT_LOG_PERIOD_S = 5.0
 #: Wall time the node waits for its last samples to be acknowledged before it exits.
 FLUSH_TIMEOUT_S = 2.0
+CLOCK_FLUSH_TIMEOUT_S = 0.2
 
 
 class JointSim(TableParameters, Node):
@@ -88,6 +93,15 @@ class JointSim(TableParameters, Node):
         self._dt_ns = int(round(float(values['period_s']) * conv.NS_PER_S))
         self._lockstep = values['clock_mode'] == 'lockstep'
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self._lockstep and self.get_parameter('use_sim_time').value:
+            # This node is the clock: following its own /clock would cost a callback per
+            # sample and tell it nothing. Its stamps are the sample times anyway.
+            self.set_parameters([Parameter('use_sim_time', value=False)])
+            self.get_logger().info('lockstep: joint_sim publishes /clock and does not follow '
+                                   'it (use_sim_time ignored)')
+        elif not self._lockstep and self.get_parameter('use_sim_time').value:
+            self.get_logger().warning('realtime with use_sim_time: samples are stamped with '
+                                      'the /clock time of another node')
 
         self._state_pub = self.create_publisher(JointState, STATE_TOPIC, DATA_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
@@ -111,7 +125,9 @@ class JointSim(TableParameters, Node):
         self._missed = 0
         self._rejected = 0
         self._stale = 0
-        self._reported = (0, 0, 0)
+        self._overruns = 0
+        self._epoch_s = 0.0
+        self._reported = (0, 0, 0, 0)
         self._last_event_diag_s = -math.inf
         self._last_problem = ''
         self._reset_requested = False
@@ -155,7 +171,7 @@ class JointSim(TableParameters, Node):
         return response
 
     def _on_diagnostics_timer(self) -> None:
-        counts = (self._missed, self._rejected, self._stale)
+        counts = (self._missed, self._rejected, self._stale, self._overruns)
         problem = counts != self._reported
         self._reported = counts
         self._publish_diagnostic(DiagnosticStatus.WARN if problem else DiagnosticStatus.OK,
@@ -181,9 +197,12 @@ class JointSim(TableParameters, Node):
             KeyValue(key='missed_commands', value=str(self._missed)),
             KeyValue(key='rejected_commands', value=str(self._rejected)),
             KeyValue(key='stale_command_samples', value=str(self._stale)),
+            KeyValue(key='skipped_samples', value=str(self._overruns)),
         ]
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        stamp_ns = (self._sim.step_index * self._dt_ns if self._lockstep
+                    else self.get_clock().now().nanoseconds)
+        array.header.stamp = conv.ns_to_stamp(stamp_ns)
         self._diagnostics_pub.publish(array)
 
     # -- sampling --------------------------------------------------------------------------
@@ -225,15 +244,17 @@ class JointSim(TableParameters, Node):
             executor.shutdown()
 
     def _flush(self) -> None:
-        # The process is about to exit: let reliable subscribers get the last samples.
-        for pub in (self._state_pub, self._clock_pub):
-            if pub is not None:
-                pub.wait_for_all_acked(Duration(seconds=FLUSH_TIMEOUT_S))
+        # The process is about to exit: let reliable subscribers acknowledge the last samples
+        # (a slow reader may still need a retransmission). Acknowledgements come with the
+        # writer's heartbeats, so this takes up to about a second; /clock gets a short wait.
+        self._state_pub.wait_for_all_acked(Duration(seconds=FLUSH_TIMEOUT_S))
+        if self._clock_pub is not None:
+            self._clock_pub.wait_for_all_acked(Duration(seconds=CLOCK_FLUSH_TIMEOUT_S))
         loop_s = self._loop_end_s - self._loop_start_s
         rate = f' ({self._samples / loop_s:.0f} samples/s)' if loop_s > 0.0 else ''
         self.get_logger().info(
             f'done: {self._samples} samples in {loop_s:.3f} s{rate}, {self._missed} missed, '
-            f'{self._rejected} rejected commands')
+            f'{self._rejected} rejected commands, {self._overruns} skipped (late timer)')
 
     def _spin_for(self, executor: Executor, wall_s: float) -> None:
         deadline = time.monotonic() + wall_s
@@ -298,22 +319,31 @@ class JointSim(TableParameters, Node):
         spin(self, executor, until=lambda: self._done)
 
     def _on_tick(self) -> None:
+        now_s = time.monotonic()
         if self._reset_requested:
             self._apply_reset()
-        if self._started:
+        if not self._started:
+            self._started = True
+            self._epoch_s = now_s
+        else:
             if self._answers == self._answers_at_tick:
                 self._missed += 1
-            age_s = time.monotonic() - self._command_time_s
+            age_s = now_s - self._command_time_s
             if math.isfinite(age_s) and age_s > float(self._values['command_timeout_s']):
                 self._stale += 1
                 if self._command != 0.0:
                     self._event_diagnostic(f'last command is {age_s:.3f} s old: drive input 0')
                 self._command = 0.0
-            self._sim.step(self._command)
+            # The joint does not wait for a late timer: advance to the sample that is due now
+            # (skipped samples are never published; their command is the held one).
+            due = int((now_s - self._epoch_s) / float(self._values['period_s']))
+            steps = max(1, due - self._sim.step_index)
+            self._overruns += steps - 1
+            for _ in range(steps):
+                self._sim.step(self._command)
         if self._duration_reached():
             self._done = True
             return
-        self._started = True
         self._answers_at_tick = self._answers
         self._publish_sample(self.get_clock().now().nanoseconds)
 
