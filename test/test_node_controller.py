@@ -1,0 +1,204 @@
+"""ebac_controller in-process, with its own rclpy Context: samples, faults, parameter changes."""
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ebac_ros.core import evaluate
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.ebac_controller import EbacController
+from ebac_ros.nodes.executor import make_executor
+from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS
+from ebac_ros.preset import build_controller, defaults
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+PAPER = build_controller(defaults('ebac_controller'))
+
+
+class Harness:
+    """The controller plus a probe node that feeds joint states and records the outputs."""
+
+    def __init__(self, context, overrides=()):
+        self.controller = EbacController(context=context, parameter_overrides=list(overrides))
+        self.probe = rclpy.create_node('probe', context=context)
+        self.commands, self.states, self.diagnostics = [], [], []
+        self.joint_pub = self.probe.create_publisher(JointState, '/joint_states', DATA_QOS)
+        self.reference_pub = self.probe.create_publisher(Float64, '/ebac_controller/reference',
+                                                         COMMAND_QOS)
+        self.probe.create_subscription(Float64MultiArray, '/effort_controller/commands',
+                                       self.commands.append, COMMAND_QOS)
+        self.probe.create_subscription(JointState, '/ebac_controller/state', self.states.append,
+                                       DATA_QOS)
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                       10)
+        self.executor = make_executor(context)
+        self.executor.add_node(self.controller)
+        self.executor.add_node(self.probe)
+        assert self.spin_until(lambda: self.joint_pub.get_subscription_count() >= 1
+                               and self.probe.count_publishers('/ebac_controller/state') >= 1)
+        self.spin_for(0.3)
+
+    def spin_until(self, condition, timeout_s=5.0):
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def spin_for(self, wall_s):
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def sample(self, stamp_ns, x3, x4, msg=None):
+        """Publish one joint state and wait for the command it gets."""
+        n = len(self.commands)
+        self.joint_pub.publish(msg or conv.arrays_to_joint_state(stamp_ns, [0, 0, x3, x4], 0.0))
+        assert self.spin_until(lambda: len(self.commands) > n), 'no command'
+        return self.commands[-1]
+
+    def wait_state(self, stamp_ns):
+        assert self.spin_until(lambda: any(
+            conv.stamp_to_ns(s.header.stamp) == stamp_ns for s in self.states)), 'no state'
+        return next(conv.state_msg_to_control_output(s) for s in self.states
+                    if conv.stamp_to_ns(s.header.stamp) == stamp_ns)
+
+    def diagnostics_of_controller(self, level=None):
+        return [s for a in self.diagnostics for s in a.status
+                if s.name.startswith('ebac_controller') and (level is None or s.level == level)]
+
+    def close(self):
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.controller.destroy_node()
+
+
+@pytest.fixture
+def context(ros_env, monkeypatch):
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR'):
+        monkeypatch.setenv(key, ros_env[key])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def harness(context):
+    h = Harness(context)
+    yield h
+    h.close()
+
+
+def test_a_sample_gets_the_core_command_and_a_stamped_state(harness):
+    command = harness.sample(5_000_000, 0.004, 0.1)
+    expected = evaluate(PAPER, 1.0, 0.004, 0.1)
+    assert list(command.data) == [float(expected.v)]
+    state = harness.wait_state(5_000_000)
+    for name in conv.STATE_NAMES:
+        assert getattr(state, name) == float(getattr(expected, name))
+
+
+def test_the_profile_is_evaluated_at_the_message_stamp(context):
+    h = Harness(context, [Parameter('step_time_s', value=0.01),
+                          Parameter('step_final', value=0.5)])
+    try:
+        h.sample(9_000_000, 0.0, 0.0)
+        h.sample(10_000_000, 0.0, 0.0)
+        assert h.wait_state(9_000_000).r == 0.0
+        assert h.wait_state(10_000_000).r == 0.5
+    finally:
+        h.close()
+
+
+def test_the_topic_reference_is_used_when_selected(harness):
+    ok = harness.controller.set_parameters([Parameter('reference_source', value='topic')])
+    assert ok[0].successful
+    harness.reference_pub.publish(Float64(data=0.25))
+    harness.spin_for(0.2)
+    harness.sample(1_000_000, 0.001, 0.0)
+    assert harness.wait_state(1_000_000).r == 0.25
+
+
+def test_a_gain_change_applies_from_the_next_sample(harness):
+    harness.sample(1_000_000, 0.004, 0.1)
+    assert harness.controller.set_parameters([Parameter('k_pf', value=80.0)])[0].successful
+    harness.sample(2_000_000, 0.004, 0.1)
+    new = evaluate(PAPER.with_changes(k_pf=80.0), 1.0, 0.004, 0.1)
+    assert harness.wait_state(1_000_000).k_p == float(evaluate(PAPER, 1.0, 0.004, 0.1).k_p)
+    assert harness.wait_state(2_000_000).k_p == float(new.k_p)
+
+
+@pytest.mark.parametrize('param, value', [
+    ('k_pf', -1.0), ('k_pf', 0.0), ('alpha', 5), ('alpha', 'two'), ('alpha', math.nan),
+    ('beta', -0.5), ('law', 'pid'), ('kp_law', 'cubic'), ('effort_limit', 0.0),
+    ('feedback_joint', 'motor_joint'),
+])
+def test_invalid_values_are_refused_by_name_and_nothing_changes(harness, param, value):
+    before = harness.controller.get_parameter(param).value
+    result = harness.controller.set_parameters([Parameter(param, value=value)])[0]
+    assert not result.successful
+    assert result.reason.startswith(f'{param}: ')
+    assert harness.controller.get_parameter(param).value == before
+    harness.sample(3_000_000, 0.004, 0.1)
+    assert harness.wait_state(3_000_000).k_p == float(evaluate(PAPER, 1.0, 0.004, 0.1).k_p)
+
+
+def test_the_effort_limit_clips_the_command(harness):
+    assert harness.controller.set_parameters([Parameter('effort_limit', value=0.1)])[0]\
+        .successful
+    assert list(harness.sample(1_000_000, 0.0, 0.0).data) == [0.1]
+
+
+def test_malformed_joint_states_get_a_safe_command_and_a_diagnostic(harness):
+    missing = conv.arrays_to_joint_state(1_000_000, [0, 0, 0.001, 0], 0.0)
+    missing.name = ['motor_joint', 'other_joint']
+    assert list(harness.sample(0, 0, 0, msg=missing).data) == [0.0]
+    nan = conv.arrays_to_joint_state(2_000_000, [0, 0, math.nan, 0], 0.0)
+    assert list(harness.sample(0, 0, 0, msg=nan).data) == [0.0]
+    assert harness.spin_until(lambda: harness.diagnostics_of_controller(DiagnosticStatus.WARN))
+    warn = harness.diagnostics_of_controller(DiagnosticStatus.WARN)[0]
+    assert 'malformed' in warn.message
+    # No state record for a malformed sample, and the node keeps working.
+    assert not harness.states
+    command = harness.sample(3_000_000, 0.004, 0.1)
+    assert list(command.data) == [float(evaluate(PAPER, 1.0, 0.004, 0.1).v)]
+
+
+def test_no_real_error_root_falls_back_to_fixed_gains(harness):
+    x3 = 0.02  # beyond the 0.015891 where e = r - K_p(e) x3 has a real root (case-study.md)
+    command = harness.sample(1_000_000, x3, 0.0)
+    fixed = evaluate(PAPER.with_changes(law='fixed'), 1.0, x3, 0.0)
+    assert list(command.data) == [float(fixed.v)]
+    assert harness.wait_state(1_000_000).k_p == 70.0
+    assert harness.spin_until(lambda: any('fixed gains' in s.message for s in
+                                          harness.diagnostics_of_controller()))
+
+
+def test_missing_joint_states_give_a_safe_command_and_an_error(context):
+    h = Harness(context, [Parameter('state_timeout_s', value=0.05)])
+    try:
+        h.sample(1_000_000, 0.004, 0.1)
+        n = len(h.commands)
+        assert h.spin_until(lambda: h.diagnostics_of_controller(DiagnosticStatus.ERROR), 3.0)
+        assert len(h.commands) > n and list(h.commands[-1].data) == [0.0]
+        assert 'no joint state' in h.diagnostics_of_controller(DiagnosticStatus.ERROR)[0].message
+        # States come back: commands follow the law again.
+        command = h.sample(2_000_000, 0.004, 0.1)
+        assert list(command.data) == [float(evaluate(PAPER, 1.0, 0.004, 0.1).v)]
+    finally:
+        h.close()
+
+
+def test_a_second_joint_gets_zero(context):
+    h = Harness(context, [Parameter('joints', value=['motor_joint', 'spare_joint'])])
+    try:
+        data = list(h.sample(1_000_000, 0.004, 0.1).data)
+        assert data == [float(evaluate(PAPER, 1.0, 0.004, 0.1).v), 0.0]
+    finally:
+        h.close()

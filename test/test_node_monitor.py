@@ -1,0 +1,211 @@
+"""dpm_monitor in-process, with its own rclpy Context: pairing, decimation, model, gains."""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ebac_ros.core import analyze_poles, evaluate
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.dpm_monitor import DpmMonitor
+from ebac_ros.nodes.executor import make_executor
+from ebac_ros.nodes.params import declare_from_table
+from ebac_ros.nodes.qos import DATA_QOS
+from ebac_ros.preset import build_controller, build_model, defaults, PARAMETERS
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+MODEL = build_model(defaults('dpm_monitor'))
+PAPER = build_controller(defaults('ebac_controller'))
+MS = 1_000_000
+
+
+class Harness:
+    """The monitor, optional stand-ins for joint_sim / ebac_controller, and a probe node."""
+
+    def __init__(self, context, overrides=(), model_overrides=None, with_controller=False):
+        self.context = context
+        self.nodes = []
+        if model_overrides is not None:
+            # A stand-in for joint_sim: the node whose plant./drive. parameters are the model.
+            sim = rclpy.create_node('joint_sim', context=context)
+            declare_from_table(sim, PARAMETERS['joint_sim'], overrides=model_overrides)
+            self.nodes.append(sim)
+        self.controller = None
+        if with_controller:
+            self.controller = rclpy.create_node('ebac_controller', context=context)
+            declare_from_table(self.controller, PARAMETERS['ebac_controller'])
+            self.nodes.append(self.controller)
+        self.monitor = DpmMonitor(context=context, parameter_overrides=list(overrides))
+        self.probe = rclpy.create_node('probe', context=context)
+        self.nodes += [self.monitor, self.probe]
+        self.poles, self.dominant, self.diagnostics = [], [], []
+        self.joint_pub = self.probe.create_publisher(JointState, '/joint_states', DATA_QOS)
+        self.state_pub = self.probe.create_publisher(JointState, '/ebac_controller/state',
+                                                     DATA_QOS)
+        self.probe.create_subscription(JointState, '/dpm_monitor/poles', self.poles.append,
+                                       DATA_QOS)
+        self.probe.create_subscription(JointState, '/dpm_monitor/dominant',
+                                       self.dominant.append, DATA_QOS)
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                       10)
+        self.executor = make_executor(context)
+        for node in self.nodes:
+            self.executor.add_node(node)
+        assert self.spin_until(lambda: self.joint_pub.get_subscription_count() >= 1
+                               and self.state_pub.get_subscription_count() >= 1
+                               and self.probe.count_publishers('/dpm_monitor/poles') >= 1)
+        self.spin_for(0.3)
+
+    def spin_until(self, condition, timeout_s=6.0):
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def spin_for(self, wall_s):
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def sample(self, stamp_ns, x3, x4=0.0, r=1.0, params=PAPER, state_first=False):
+        """Publish a joint state and the controller state answering it."""
+        joint = conv.arrays_to_joint_state(stamp_ns, [0.0, 0.0, x3, x4], 0.0)
+        out = evaluate(params, r, x3, x4)
+        state = conv.control_output_to_state_msg(out, stamp_ns)
+        order = [(self.joint_pub, joint), (self.state_pub, state)]
+        for pub, msg in (order[::-1] if state_first else order):
+            pub.publish(msg)
+        return out
+
+    def stamps(self):
+        return [conv.stamp_to_ns(m.header.stamp) for m in self.poles]
+
+    def report_at(self, stamp_ns):
+        poles = [m for m in self.poles if conv.stamp_to_ns(m.header.stamp) == stamp_ns]
+        dominant = [m for m in self.dominant if conv.stamp_to_ns(m.header.stamp) == stamp_ns]
+        return conv.msgs_to_pole_report(poles[-1], dominant[-1])
+
+    def levels(self):
+        return [s.level for a in self.diagnostics for s in a.status
+                if s.name.startswith('dpm_monitor') and s.values and
+                any(kv.key == 'margin_rad_s' for kv in s.values)]
+
+    def close(self):
+        self.executor.shutdown()
+        for node in reversed(self.nodes):
+            node.destroy_node()
+
+
+@pytest.fixture
+def context(ros_env, monkeypatch):
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOG_DIR'):
+        monkeypatch.setenv(key, ros_env[key])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _x3(k):
+    return 1e-3 * (1.0 - np.exp(-k / 20.0))
+
+
+def test_decimated_by_sample_stamp_with_the_core_poles(context):
+    h = Harness(context, model_overrides={})
+    try:
+        outs = {}
+        for k in range(0, 46):
+            outs[k] = h.sample(k * MS, _x3(k), 0.01, state_first=k % 3 == 0)
+            h.spin_for(0.002)
+        assert h.spin_until(lambda: len(h.poles) >= 5 and len(h.dominant) >= 5)
+        h.spin_for(0.3)
+        assert h.stamps() == [0, 10 * MS, 20 * MS, 30 * MS, 40 * MS]
+        for k in (0, 20, 40):
+            expected = analyze_poles(MODEL, float(outs[k].k_p), float(outs[k].k_v), _x3(k))
+            got = h.report_at(k * MS)
+            np.testing.assert_allclose(got.poles, expected.poles, rtol=1e-12)
+            assert got.dominant.zeta == expected.dominant.zeta
+            assert got.margin_rad_s == expected.margin_rad_s
+    finally:
+        h.close()
+
+
+def test_period_zero_publishes_every_sample_and_a_time_jump_restarts(context):
+    h = Harness(context, overrides=[Parameter('period_s', value=0.0)], model_overrides={})
+    try:
+        for k in (0, 1, 2, 3, 1):
+            h.sample(k * MS, _x3(k))
+            h.spin_for(0.01)
+        assert h.spin_until(lambda: len(h.poles) >= 5)
+        assert h.stamps() == [0, MS, 2 * MS, 3 * MS, MS]
+    finally:
+        h.close()
+
+
+def test_the_model_comes_from_the_model_node(context):
+    h = Harness(context, model_overrides={'drive.gain': 12.0})
+    try:
+        out = h.sample(0, 0.0)
+        assert h.spin_until(lambda: h.poles and h.dominant)
+        other = build_model({**defaults('joint_sim'), 'drive.gain': 12.0})
+        expected = analyze_poles(other, float(out.k_p), float(out.k_v), 0.0)
+        np.testing.assert_allclose(h.report_at(0).poles, expected.poles, rtol=1e-12)
+        own = analyze_poles(MODEL, float(out.k_p), float(out.k_v), 0.0)
+        assert abs(own.poles[0] - expected.poles[0]) > 0.1
+    finally:
+        h.close()
+
+
+def test_without_the_model_node_its_own_parameters_are_used(context):
+    h = Harness(context, overrides=[Parameter('drive.gain', value=11.0)])
+    try:
+        out = h.sample(0, 0.0)  # waits for the model-node timeout, then is analysed
+        assert h.spin_until(lambda: h.poles and h.dominant, timeout_s=10.0)
+        own = build_model({**defaults('dpm_monitor'), 'drive.gain': 11.0})
+        expected = analyze_poles(own, float(out.k_p), float(out.k_v), 0.0)
+        np.testing.assert_allclose(h.report_at(0).poles, expected.poles, rtol=1e-12)
+    finally:
+        h.close()
+
+
+def test_a_controller_gain_change_moves_the_poles_at_once(context):
+    h = Harness(context, model_overrides={}, with_controller=True)
+    try:
+        for k in range(0, 15):
+            last = k * MS
+            h.sample(last, _x3(k), 0.02)
+            h.spin_for(0.002)
+        assert h.spin_until(lambda: h.stamps() == [0, 10 * MS])
+        h.spin_for(0.2)
+        result = h.controller.set_parameters([Parameter('k_pf', value=90.0)])
+        assert result[0].successful
+        # No new sample: the monitor re-evaluates the last one (14 ms) with the new gains.
+        assert h.spin_until(lambda: last in h.stamps() and len(h.dominant) == len(h.poles))
+        new = evaluate(PAPER.with_changes(k_pf=90.0), 1.0, _x3(14), 0.02)
+        expected = analyze_poles(MODEL, float(new.k_p), float(new.k_v), _x3(14))
+        np.testing.assert_allclose(h.report_at(last).poles, expected.poles, rtol=1e-12)
+    finally:
+        h.close()
+
+
+def test_diagnostics_warn_on_a_small_margin_and_error_on_an_unstable_pole(context):
+    h = Harness(context, overrides=[Parameter('period_s', value=0.0),
+                                    Parameter('warn_margin_rad_s', value=15.0)],
+                model_overrides={})
+    try:
+        h.sample(0, 0.0)  # margin about 10.2 rad/s at t = 0
+        assert h.spin_until(lambda: DiagnosticStatus.WARN in h.levels())
+        report = analyze_poles(MODEL, -50.0, 0.0, 0.0)
+        assert report.margin_rad_s < 0.0  # a negative position gain: a pole in the RHP
+        state = conv.control_output_to_state_msg(evaluate(PAPER, 1.0, 0.0, 0.0), 2 * MS)
+        state.position = [-50.0 if name == 'k_p' else (0.0 if name == 'k_v' else value)
+                          for name, value in zip(state.name, state.position)]
+        h.joint_pub.publish(conv.arrays_to_joint_state(2 * MS, [0, 0, 0, 0], 0.0))
+        h.state_pub.publish(state)
+        assert h.spin_until(lambda: DiagnosticStatus.ERROR in h.levels())
+    finally:
+        h.close()
