@@ -1,0 +1,362 @@
+"""
+``ebac_demo``: the paper's experiment on the live ROS 2 nodes, with the reproduction table.
+
+It starts joint_sim (lockstep, 1 s of sim time at the preset's rate), ebac_controller,
+dpm_monitor and, unless ``--no-record``, mcap_recorder as separate processes on a free
+ROS_DOMAIN_ID with localhost discovery, collects what the nodes publish (controller state, joint
+states, poles, dominant pair), stops every process by pid and prints the table of
+``ebac_reproduce --mode sampled`` computed from the published data: the step metrics from the
+controller state's y, the poles at t = 0 and 0.5 s as the monitor reported them.
+
+Examples
+--------
+ebac_demo --preset paper
+ebac_demo --preset paper --json --no-record
+ebac_demo --preset paper --out /tmp/run1 --domain-id 42
+
+"""
+
+import argparse
+import importlib.util
+import os
+from pathlib import Path
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Dict, List, Optional, Sequence, Tuple
+
+DURATION_S = 1.0
+POLE_TIMES_S = (0.0, 0.5)
+#: Wall time joint_sim waits after every subscriber matched, for the remaining connections.
+START_DELAY_S = 0.5
+#: ... and with the recorder, which subscribes to topics as it discovers them (0.5 s period).
+START_DELAY_RECORDING_S = 1.5
+RUN_TIMEOUT_S = 120.0
+LAST_MESSAGES_S = 2.0
+STOP_TIMEOUT_S = 5.0
+DOMAIN_PROBE_S = 1.0
+
+
+def _log(message: str) -> None:
+    print(f'ebac_demo: {message}', file=sys.stderr, flush=True)
+
+
+class Collector:
+    """
+    An in-process node that keeps the raw messages the demo's nodes publish.
+
+    Raw subscriptions: a message costs a copy, not a deserialization, so the collector keeps up
+    with the lockstep loop; the messages are decoded once the run is over.
+    """
+
+    TOPICS = {
+        'state': '/ebac_controller/state',
+        'joint': '/joint_states',
+        'poles': '/dpm_monitor/poles',
+        'dominant': '/dpm_monitor/dominant',
+    }
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+
+        from ebac_ros.nodes.executor import make_executor
+        from ebac_ros.nodes.qos import DATA_QOS
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        # Ctrl-C stays a KeyboardInterrupt here, so the demo's finally block stops the nodes.
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('ebac_demo_collector', context=self.context)
+        self.raw: Dict[str, List[bytes]] = {key: [] for key in self.TOPICS}
+        self._subs = [
+            self.node.create_subscription(JointState, topic, self.raw[key].append, DATA_QOS,
+                                          raw=True)
+            for key, topic in self.TOPICS.items()]
+        self.executor = make_executor(self.context)
+        self.executor.add_node(self.node)
+
+    def foreign_nodes(self) -> List[str]:
+        """Return the other nodes (and the topics of the package) visible on this domain."""
+        names = self.node.get_node_names_and_namespaces()
+        found = [f'{ns.rstrip("/")}/{name}' for name, ns in names
+                 if name != self.node.get_name()]
+        ours = set(self.TOPICS.values()) | {'/effort_controller/commands', '/clock'}
+        for topic, _ in self.node.get_topic_names_and_types():
+            if topic in ours and (self.node.count_publishers(topic) > 0
+                                  or topic == '/joint_states'
+                                  and self.node.count_subscribers(topic) > 1):
+                found.append(topic)
+        return sorted(found)
+
+    def spin_for(self, wall_s: float) -> None:
+        """Process messages for ``wall_s`` seconds."""
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
+
+    def close(self) -> None:
+        """Destroy the node and shut its context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def open_collector(domain_id: Optional[int]) -> Tuple[Collector, int]:
+    """Return a collector on ``domain_id``, or on a domain where no other node is visible."""
+    if domain_id is not None:
+        return Collector(domain_id), domain_id
+    candidates = list(range(1, 102))
+    random.shuffle(candidates)
+    for candidate in candidates[:20]:
+        collector = Collector(candidate)
+        collector.spin_for(DOMAIN_PROBE_S)
+        others = collector.foreign_nodes()
+        if not others:
+            return collector, candidate
+        _log(f'ROS_DOMAIN_ID {candidate} is in use ({", ".join(others[:3])}); trying another')
+        collector.close()
+    raise RuntimeError('no free ROS_DOMAIN_ID found in 20 tries; pass --domain-id')
+
+
+def child_env(domain_id: int) -> Dict[str, str]:
+    """Return the environment of the node processes."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    env['PYTHONUNBUFFERED'] = '1'
+    # The children import this very package, wherever it was imported from.
+    package_root = str(Path(__file__).resolve().parent.parent.parent)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [package_root] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    return env
+
+
+def node_command(name: str, params_file: Path, params: Sequence[str]) -> List[str]:
+    """Return the command line of a package node with a params file and ``-p`` overrides."""
+    cmd = [sys.executable, '-m', f'ebac_ros.nodes.{name}', '--ros-args', '--params-file',
+           str(params_file), '-p', 'use_sim_time:=true']
+    for param in params:
+        cmd += ['-p', param]
+    return cmd
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> Optional[int]:
+    """Stop ``proc`` by pid: SIGINT, then SIGTERM, then SIGKILL to its process group."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if proc.poll() is not None:
+            break
+        try:
+            proc.send_signal(sig)
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+        except ProcessLookupError:
+            break
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        proc.wait(timeout=timeout_s)
+    return proc.returncode
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
+    except OSError:
+        return ''
+
+
+def _complete(collector: Collector, samples: int) -> bool:
+    return len(collector.raw['state']) >= samples and bool(collector.raw['dominant'])
+
+
+def decode(collector: Collector):
+    """Return the collected messages decoded, each list sorted by stamp."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from ebac_ros.nodes import conversions as conv
+
+    decoded = {}
+    for key, items in collector.raw.items():
+        msgs = [deserialize_message(data, JointState) for data in items]
+        decoded[key] = sorted(msgs, key=lambda m: conv.stamp_to_ns(m.header.stamp))
+    return decoded
+
+
+def result_from_messages(preset: str, decoded, expected_samples: int):
+    """Return the ReproductionResult of the published data and a list of problems found."""
+    import numpy as np
+
+    from ebac_ros.nodes import conversions as conv
+    from ebac_ros.tools.report import build_result
+
+    problems = []
+    by_stamp = {}
+    for msg in decoded['state']:
+        by_stamp[conv.stamp_to_ns(msg.header.stamp)] = conv.state_msg_to_control_output(msg)
+    stamps = np.array(sorted(by_stamp), dtype=np.int64)
+    if len(stamps) != expected_samples:
+        problems.append(f'{len(stamps)} controller states received, {expected_samples} expected')
+    if len(stamps) < 3:
+        raise RuntimeError(f'only {len(stamps)} controller states received: nothing to analyze')
+    t = stamps * 1e-9
+    y = np.array([float(by_stamp[s].y) for s in stamps])
+
+    poles = {conv.stamp_to_ns(m.header.stamp): m for m in decoded['poles']}
+    dominant = {conv.stamp_to_ns(m.header.stamp): m for m in decoded['dominant']}
+    common = sorted(set(poles) & set(dominant))
+    if not common:
+        raise RuntimeError('the monitor published no poles')
+    reports = []
+    for time_s in POLE_TIMES_S:
+        want_ns = int(round(time_s * conv.NS_PER_S))
+        stamp_ns = min(common, key=lambda s: abs(s - want_ns))
+        if stamp_ns != want_ns:
+            problems.append(f'no poles at t = {time_s:g} s; using t = {stamp_ns * 1e-9:g} s')
+        reports.append(conv.msgs_to_pole_report(poles[stamp_ns], dominant[stamp_ns]))
+    return build_result('sampled', preset, t, y, reports[0], reports[1]), problems
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the nodes, collect, stop everything, print; return the exit code."""
+    from ebac_ros.preset import load_preset, preset_file
+    from ebac_ros.tools.report import format_table
+
+    params_file = preset_file(args.preset).resolve()
+    values = load_preset(str(params_file))
+    period_s = float(values['joint_sim']['period_s'])
+    samples = int(round(DURATION_S / period_s)) + 1
+    record = (not args.no_record
+              and importlib.util.find_spec('ebac_ros.nodes.mcap_recorder') is not None)
+    temp_out = args.out is None
+    out_dir = Path(tempfile.mkdtemp(prefix='ebac_demo_')) if temp_out else Path(args.out)
+    if record and temp_out:
+        out_dir = Path('ebac_demo_output')
+    log_dir = out_dir / 'logs'
+    log_dir.mkdir(parents=True, exist_ok=True)
+    bag_path = None
+    if record:
+        bag_path = (out_dir / 'bags' / f'ebac_demo_{time.strftime("%Y%m%d_%H%M%S")}.mcap'
+                    ).resolve()
+        bag_path.parent.mkdir(parents=True, exist_ok=True)
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    collector, domain_id = open_collector(args.domain_id)
+    env = child_env(domain_id)
+    _log(f'preset {args.preset} ({params_file}), ROS_DOMAIN_ID {domain_id}, node logs in '
+         f'{log_dir}')
+
+    subscribers = ['ebac_controller', 'dpm_monitor'] + (['mcap_recorder'] if record else [])
+    delay_s = START_DELAY_RECORDING_S if record else START_DELAY_S
+    specs = [(name, []) for name in ('ebac_controller', 'dpm_monitor')]
+    if record:
+        specs.append(('mcap_recorder', [f'path:={bag_path}']))
+    specs.append(('joint_sim', ['clock_mode:=lockstep', f'duration_s:={DURATION_S}',
+                                f'wait_for_subscribers:={len(subscribers) + 1}',
+                                f'start_delay_s:={delay_s}']))
+    procs: Dict[str, subprocess.Popen] = {}
+    logs = {}
+    ok = True
+    try:
+        _log('starting nodes: ' + ', '.join(name for name, _ in specs))
+        for name, params in specs:
+            logs[name] = open(log_dir / f'{name}.log', 'w')
+            procs[name] = subprocess.Popen(
+                node_command(name, params_file, params), env=env, stdin=subprocess.DEVNULL,
+                stdout=logs[name], stderr=subprocess.STDOUT, start_new_session=True)
+        sim = procs['joint_sim']
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        announced = False
+        while sim.poll() is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'joint_sim did not finish within {RUN_TIMEOUT_S:g} s')
+            for name, proc in procs.items():
+                if proc.poll() is not None and name != 'joint_sim':
+                    raise RuntimeError(f'{name} exited with code {proc.returncode}:\n'
+                                       f'{_tail(log_dir / f"{name}.log")}')
+            collector.spin_for(0.05)
+            if not announced and collector.raw['state']:
+                announced = True
+                _log(f'running {samples - 1} samples ({DURATION_S:g} s of sim time, lockstep '
+                     f'at {1.0 / period_s:g} Hz)')
+        if sim.returncode != 0:
+            raise RuntimeError(f'joint_sim exited with code {sim.returncode}:\n'
+                               f'{_tail(log_dir / "joint_sim.log")}')
+        _log(f'joint_sim finished; collecting the last messages '
+             f'({len(collector.raw["state"])} states so far)')
+        end = time.monotonic() + LAST_MESSAGES_S
+        while time.monotonic() < end and not _complete(collector, samples):
+            collector.spin_for(0.05)
+        collector.spin_for(0.2)
+    except BaseException:
+        ok = False
+        raise
+    finally:
+        _log('stopping nodes')
+        for name in reversed(list(procs)):
+            code = stop_process(procs[name])
+            if code not in (0, None, -signal.SIGINT) and name != 'joint_sim' and ok:
+                _log(f'{name} exited with code {code}')
+        for stream in logs.values():
+            stream.close()
+        decoded = decode(collector)
+        collector.close()
+        if temp_out and ok and len(decoded['state']) == samples:
+            shutil.rmtree(out_dir, ignore_errors=True)
+
+    result, problems = result_from_messages(args.preset, decoded, samples)
+    for problem in problems:
+        _log(f'warning: {problem}')
+    if args.json:
+        print(result.to_json())
+    else:
+        print(format_table(result, f'E-BAC on the live ROS 2 nodes: preset {args.preset}, '
+                                   f'lockstep at {1.0 / period_s:g} Hz, '
+                                   f'{len(decoded["state"])} samples'))
+    if bag_path is not None:
+        if args.json:
+            _log(f'bag: {bag_path}')
+        else:
+            print(f'\nbag: {bag_path}')
+    return 1 if problems else 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``ebac_demo``."""
+    parser = argparse.ArgumentParser(prog='ebac_demo', description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--preset', default='paper', help='preset name or YAML file')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--no-record', action='store_true', help='do not record an MCAP bag')
+    parser.add_argument('--out', default=None,
+                        help='folder for bags/ and logs/ (default ./ebac_demo_output when '
+                             'recording, else a temporary folder)')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID to use (default: a free one)')
+    args = parser.parse_args(argv)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        parser.error('--domain-id must be in 0..232')
+    from ebac_ros.core.errors import EbacError
+    try:
+        return run_demo(args)
+    except KeyboardInterrupt:
+        _log('interrupted; every node was stopped')
+        return 130
+    except (EbacError, RuntimeError, TimeoutError, OSError) as err:
+        _log(f'error: {err}')
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
