@@ -1,0 +1,102 @@
+"""
+joint_sim in real time at 1 kHz with the controller and the monitor, for about 3 s.
+
+Counts the samples against wall time and the share of commands that reach joint_sim before its
+next sample. The thresholds leave room for a loaded machine (override them with
+EBAC_TEST_RT_MIN_RATE_HZ and EBAC_TEST_RT_MIN_SHARE); benchmarks/bench_loop.py measures the
+same against the 99.9 % target.
+"""
+
+import os
+from pathlib import Path
+import re
+import subprocess
+import sys
+import time
+
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import make_executor
+from ebac_ros.nodes.qos import DATA_QOS
+import numpy as np
+import procutil
+import rclpy
+from sensor_msgs.msg import JointState
+
+REPO = Path(__file__).resolve().parent.parent
+PRESET = REPO / 'config' / 'paper.yaml'
+DONE_RE = re.compile(r'done: (\d+) samples in ([0-9.]+) s .*?(\d+) missed, (\d+) rejected '
+                     r'commands, (\d+) skipped')
+DURATION_S = 3.0
+MIN_RATE_HZ = float(os.environ.get('EBAC_TEST_RT_MIN_RATE_HZ', '800'))
+MIN_SHARE = float(os.environ.get('EBAC_TEST_RT_MIN_SHARE', '0.7'))
+
+
+def _cmd(name, *params):
+    cmd = [sys.executable, '-m', f'ebac_ros.nodes.{name}', '--ros-args', '--params-file',
+           PRESET]
+    for param in params:
+        cmd += ['-p', param]
+    return cmd
+
+
+def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch):
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env = dict(ros_env)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('rt_listener', context=context)
+    received = []
+
+    def on_state(data):
+        received.append((time.time_ns(), conv.cdr_stamp_ns(data)))
+
+    node.create_subscription(JointState, '/ebac_controller/state', on_state, DATA_QOS,
+                             raw=True)
+    # Also on /joint_states, so that joint_sim waits for this node too.
+    node.create_subscription(JointState, '/joint_states', lambda data: None, DATA_QOS,
+                             raw=True)
+    executor = make_executor(context)
+    executor.add_node(node)
+    procs = []
+    try:
+        for name in ('ebac_controller', 'dpm_monitor'):
+            procs.append(procutil.start_process(_cmd(name), env))
+        sim = procutil.start_process(
+            _cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={DURATION_S}',
+                 'wait_for_subscribers:=3', 'start_delay_s:=0.5'),
+            env, stderr=subprocess.PIPE, text=True)
+        procs.append(sim)
+        end = time.monotonic() + 60.0
+        while sim.poll() is None and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert sim.poll() == 0, 'joint_sim did not finish in time'
+        _, err = sim.communicate(timeout=10.0)
+        for _ in range(10):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for proc in reversed(procs):
+            procutil.stop_process(proc)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    match = DONE_RE.search(err)
+    assert match, err
+    samples, wall_s, missed, rejected, skipped = (float(g) for g in match.groups())
+    rate_hz = samples / wall_s
+    share = 1.0 - missed / max(samples - 1.0, 1.0)
+    stamps = np.array(sorted(s for _, s in received), dtype=float) * 1e-9
+    latency_ms = np.array([(r - s) * 1e-6 for r, s in received])
+    print(f'\nreal time 1 kHz: {samples:.0f} samples + {skipped:.0f} skipped in {wall_s:.3f} s '
+          f'({rate_hz:.1f} Hz published), commands before the next sample {100 * share:.2f} %,'
+          f' observed latency p50 {np.percentile(latency_ms, 50):.3f} ms, '
+          f'p99 {np.percentile(latency_ms, 99):.3f} ms')
+    assert rejected == 0
+    # The joint keeps sim time on wall time: samples published + skipped = wall time / period.
+    assert abs((samples + skipped) / (wall_s * 1000.0) - 1.0) < 0.01
+    assert abs((stamps[-1] - stamps[0]) - DURATION_S) < 0.05 * DURATION_S
+    assert rate_hz >= MIN_RATE_HZ
+    assert share >= MIN_SHARE
+    assert len(received) >= 0.95 * samples
