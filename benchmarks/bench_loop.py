@@ -1,0 +1,350 @@
+"""
+Benchmark the live loop: lockstep rate against a bare rclpy ping-pong, and 1 kHz real time.
+
+Baseline (the middleware's round-trip limit, measured in the same run): two processes, one
+publishes a ``Float64MultiArray`` and waits for the other to echo it back, with the package's
+data QoS (reliable, volatile, keep_last 1000); with the default executor and with
+``rclpy.experimental.EventsExecutor`` on both sides. Each lockstep sample is such a round trip
+(joint state out, command back) plus the nodes' work, so
+
+    ratio = lockstep samples/s (joint_sim + ebac_controller + dpm_monitor) / best ping-pong rt/s
+
+is the share of the middleware limit the loop reaches (target >= 0.7).
+
+Real time: joint_sim at 1 kHz on a wall-clock timer with the controller and the monitor for
+``--realtime-s`` seconds. Reported: samples per wall second, the share of samples whose command
+reached joint_sim before its next sample (joint_sim's own count; target >= 99.9 %), p50/p99 of
+the state-to-command latency seen by an observer (receipt time of ``/ebac_controller/state``
+minus the sample stamp: the command is published just before that record), and each node's CPU
+share (psutil, by pid).
+
+Load on this machine moves every number: compare only within one run. Every process is started
+in its own session and stopped by pid (SIGINT, SIGTERM, SIGKILL) in a finally block.
+
+Usage::
+
+    python benchmarks/bench_loop.py [--samples 6000] [--pings 4000] [--realtime-s 10]
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+
+PRESET = REPO / 'config' / 'paper.yaml'
+DONE_RE = re.compile(r'done: (\d+) samples in ([0-9.]+) s.*?(\d+) missed')
+
+
+# -- processes ----------------------------------------------------------------------------------
+
+def start(cmd, env, **kwargs):
+    """Start ``cmd`` in its own session (so it can be stopped with its children)."""
+    kwargs.setdefault('stdin', subprocess.DEVNULL)
+    return subprocess.Popen([str(c) for c in cmd], env=env, start_new_session=True, **kwargs)
+
+
+def stop(proc, timeout_s=5.0):
+    """Stop ``proc`` by pid: SIGINT, SIGTERM, then SIGKILL to its process group."""
+    if proc is None:
+        return None
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if proc.poll() is not None:
+            break
+        try:
+            proc.send_signal(sig)
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+        except ProcessLookupError:
+            break
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        proc.wait(timeout=timeout_s)
+    return proc.returncode
+
+
+def ros_env(executor=None):
+    """Return an environment with its own domain id, localhost discovery and logs in tmp."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(1 + (os.getpid() * 13 + int(time.time() * 1000)) % 100)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_LOG_DIR', str(Path(tempfile.gettempdir()) / 'ebac_bench_log'))
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    env['PYTHONUNBUFFERED'] = '1'
+    if executor:
+        env['EBAC_ROS_EXECUTOR'] = executor
+    return env
+
+
+def node_cmd(name, *params):
+    """Return the command line of one package node with the paper preset."""
+    cmd = [sys.executable, '-m', f'ebac_ros.nodes.{name}', '--ros-args', '--params-file',
+           PRESET]
+    for param in params:
+        cmd += ['-p', param]
+    return cmd
+
+
+# -- baseline: bare ping-pong -------------------------------------------------------------------
+
+def role_main(role, executor_kind, count):
+    """Run one side of the ping-pong (a child process of this script)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from std_msgs.msg import Float64MultiArray
+
+    from ebac_ros.nodes.executor import make_executor
+    from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS
+
+    rclpy.init()
+    node = rclpy.create_node(f'bench_{role}')
+    executor = make_executor(node.context, executor_kind)
+    executor.add_node(node)
+    try:
+        if role == 'pong':
+            pub = node.create_publisher(Float64MultiArray, 'bench_pong', COMMAND_QOS)
+            node.create_subscription(Float64MultiArray, 'bench_ping', pub.publish, DATA_QOS)
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+            return
+        pub = node.create_publisher(Float64MultiArray, 'bench_ping', DATA_QOS)
+        answers = [0]
+
+        def on_pong(msg):
+            answers[0] += 1
+
+        sub = node.create_subscription(Float64MultiArray, 'bench_pong', on_pong, COMMAND_QOS)
+        while pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1:
+            executor.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        msg = Float64MultiArray(data=[0.0])
+        latencies = []
+        started = time.perf_counter()
+        for i in range(count):
+            sent = time.perf_counter()
+            before = answers[0]
+            msg.data = [float(i)]
+            pub.publish(msg)
+            while answers[0] == before:
+                executor.spin_once(timeout_sec=1.0)
+            latencies.append(time.perf_counter() - sent)
+        elapsed = time.perf_counter() - started
+        latencies.sort()
+        print(json.dumps({'rate_hz': count / elapsed,
+                          'p50_ms': 1e3 * latencies[len(latencies) // 2],
+                          'p99_ms': 1e3 * latencies[int(0.99 * (len(latencies) - 1))]}),
+              flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def pingpong(executor_kind, count, timeout_s=60.0):
+    """Return the round-trip rate of a two-process ping-pong."""
+    env = ros_env()
+    pong = ping = None
+    try:
+        pong = start([sys.executable, __file__, '--role', 'pong', '--executor', executor_kind],
+                     env)
+        ping = start([sys.executable, __file__, '--role', 'ping', '--executor', executor_kind,
+                      '--count', count], env, stdout=subprocess.PIPE, text=True)
+        out, _ = ping.communicate(timeout=timeout_s)
+        return json.loads(out.strip().splitlines()[-1])
+    finally:
+        stop(ping)
+        stop(pong)
+
+
+# -- the package's loop -------------------------------------------------------------------------
+
+def lockstep(samples, executor_kind, timeout_s=120.0):
+    """Return the lockstep rate of joint_sim + ebac_controller + dpm_monitor."""
+    env = ros_env(executor_kind)
+    duration_s = (samples - 1) * 1e-3
+    procs = []
+    try:
+        for name in ('ebac_controller', 'dpm_monitor'):
+            procs.append(start(node_cmd(name, 'use_sim_time:=true'), env,
+                               stderr=subprocess.DEVNULL))
+        sim = start(node_cmd('joint_sim', 'use_sim_time:=true', 'clock_mode:=lockstep',
+                             f'duration_s:={duration_s}', 'wait_for_subscribers:=2'),
+                    env, stderr=subprocess.PIPE, text=True)
+        procs.append(sim)
+        _, err = sim.communicate(timeout=timeout_s)
+        match = DONE_RE.search(err)
+        if sim.returncode != 0 or match is None:
+            raise RuntimeError(f'joint_sim failed (exit {sim.returncode}):\n{err}')
+        n, loop_s, missed = int(match.group(1)), float(match.group(2)), int(match.group(3))
+        return {'rate_hz': n / loop_s, 'samples': n, 'missed': missed}
+    finally:
+        for proc in reversed(procs):
+            stop(proc)
+
+
+def realtime(seconds, executor_kind, timeout_s=60.0):
+    """Run the loop at 1 kHz in real time; return timing, latency and CPU figures."""
+    import numpy as np
+    import psutil
+    import rclpy
+    from rclpy.parameter import Parameter  # noqa: F401 - rclpy must be importable here
+    from sensor_msgs.msg import JointState
+
+    from ebac_ros.nodes.conversions import cdr_stamp_ns
+    from ebac_ros.nodes.executor import make_executor
+    from ebac_ros.nodes.qos import DATA_QOS
+
+    env = ros_env(executor_kind)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    observer = rclpy.create_node('bench_observer', context=context)
+    latencies_ns = []
+
+    def on_state(data):
+        latencies_ns.append(time.time_ns() - cdr_stamp_ns(data))
+
+    observer.create_subscription(JointState, '/ebac_controller/state', on_state, DATA_QOS,
+                                 raw=True)
+    executor = make_executor(context, 'events')
+    executor.add_node(observer)
+    procs = {}
+    try:
+        for name in ('ebac_controller', 'dpm_monitor'):
+            procs[name] = start(node_cmd(name), env, stderr=subprocess.DEVNULL)
+        procs['joint_sim'] = sim = start(
+            node_cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={seconds}',
+                     'wait_for_subscribers:=2'),
+            env, stderr=subprocess.PIPE, text=True)
+        cpu = {name: psutil.Process(p.pid) for name, p in procs.items()}
+        # joint_sim waits for the controller and the monitor; measure CPU from the first sample.
+        deadline = time.monotonic() + timeout_s
+        while not latencies_ns and time.monotonic() < deadline and sim.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+        for proc in cpu.values():
+            proc.cpu_percent(None)
+        started = time.monotonic()
+        cpu_pct = {}
+        while sim.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - started >= 0.95 * seconds and not cpu_pct:
+                cpu_pct = {name: proc.cpu_percent(None) for name, proc in cpu.items()}
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        _, err = sim.communicate(timeout=10.0)
+        match = DONE_RE.search(err)
+        if match is None:
+            raise RuntimeError(f'joint_sim did not finish:\n{err}')
+        n, loop_s, missed = int(match.group(1)), float(match.group(2)), int(match.group(3))
+        lat_ms = np.asarray(latencies_ns, dtype=float) * 1e-6
+        return {
+            'samples': n, 'wall_s': loop_s, 'rate_hz': n / loop_s,
+            'in_time_share': 1.0 - missed / max(n - 1, 1),
+            'observed_before_next_share': float(np.mean(lat_ms < 1.0)) if len(lat_ms) else 0.0,
+            'p50_ms': float(np.percentile(lat_ms, 50)) if len(lat_ms) else float('nan'),
+            'p99_ms': float(np.percentile(lat_ms, 99)) if len(lat_ms) else float('nan'),
+            'states_observed': len(lat_ms),
+            'cpu_pct': cpu_pct,
+        }
+    finally:
+        for proc in reversed(list(procs.values())):
+            stop(proc)
+        executor.shutdown()
+        observer.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def main(argv=None):
+    """Run the benchmark and print its figures and ratios."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
+    parser.add_argument('--count', type=int, default=4000, help=argparse.SUPPRESS)
+    parser.add_argument('--executor', default='events', help=argparse.SUPPRESS)
+    parser.add_argument('--pings', type=int, default=3000, help='ping-pong round trips per run')
+    parser.add_argument('--samples', type=int, default=3001, help='lockstep samples per run')
+    parser.add_argument('--reps', type=int, default=3,
+                        help='interleaved ping-pong / lockstep pairs with the EventsExecutor')
+    parser.add_argument('--realtime-s', type=float, default=10.0,
+                        help='real-time run length (0 to skip)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    args = parser.parse_args(argv)
+    if args.role:
+        role_main(args.role, args.executor, args.count)
+        return 0
+
+    out = {'baseline': {}, 'lockstep': {}}
+    log = sys.stderr if args.json else sys.stdout
+    runs = {('baseline', k): [] for k in ('events', 'single')}
+    runs.update({('lockstep', k): [] for k in ('events', 'single')})
+    # Interleaved, so that a change in the machine's load hits both sides alike; the
+    # default executor once (it is the slower one), the EventsExecutor --reps times.
+    plan = [('single', 1)] + [('events', i) for i in range(args.reps)]
+    for kind, i in plan:
+        print(f'ping-pong ({kind} executor) ...', file=log, flush=True)
+        runs[('baseline', kind)].append(pingpong(kind, args.pings))
+        print(f'lockstep loop ({kind} executor) ...', file=log, flush=True)
+        runs[('lockstep', kind)].append(lockstep(args.samples, kind))
+    for (side, kind), results in runs.items():
+        rates = sorted(r['rate_hz'] for r in results)
+        median = dict(results[0])
+        median.update(rate_hz=rates[len(rates) // 2], runs=rates)
+        out[side][kind] = median
+    pairs = list(zip(runs[('lockstep', 'events')], runs[('baseline', 'events')]))
+    out['ratio_per_run'] = [loop['rate_hz'] / base['rate_hz'] for loop, base in pairs]
+    best_baseline = max(v['rate_hz'] for v in out['baseline'].values())
+    best_loop = max(v['rate_hz'] for v in out['lockstep'].values())
+    out['ratio'] = best_loop / best_baseline
+    out['ratio_same_executor'] = {
+        kind: out['lockstep'][kind]['rate_hz'] / out['baseline'][kind]['rate_hz']
+        for kind in out['lockstep']}
+    if args.realtime_s > 0:
+        print(f'real time at 1 kHz for {args.realtime_s:g} s ...', file=log, flush=True)
+        out['realtime'] = realtime(args.realtime_s, 'events')
+    if args.json:
+        print(json.dumps(out, indent=2, sort_keys=True))
+        return 0
+    print()
+    for kind, res in out['baseline'].items():
+        print(f'baseline ping-pong, {kind:6s} executor: {res["rate_hz"]:7.0f} rt/s median of '
+              f'{len(res["runs"])} (runs {", ".join(f"{r:.0f}" for r in res["runs"])})')
+    for kind, res in out['lockstep'].items():
+        print(f'lockstep 3 nodes,   {kind:6s} executor: {res["rate_hz"]:7.0f} samples/s median '
+              f'of {len(res["runs"])} (runs {", ".join(f"{r:.0f}" for r in res["runs"])}); '
+              f'ratio to the same-executor ping-pong {out["ratio_same_executor"][kind]:.2f}')
+    print('ratio per interleaved pair (events): '
+          + ', '.join(f'{r:.2f}' for r in out['ratio_per_run']))
+    verdict = 'meets' if out['ratio'] >= 0.7 else 'misses'
+    print(f'ratio (best loop median / best ping-pong median): {out["ratio"]:.2f} ({verdict} the '
+          '0.7 target)')
+    if 'realtime' in out:
+        rt = out['realtime']
+        print(f'real time 1 kHz: {rt["samples"]} samples in {rt["wall_s"]:.2f} s '
+              f'({rt["rate_hz"]:.1f} Hz); commands before the next sample '
+              f'{100 * rt["in_time_share"]:.3f} % (target >= 99.9 %); observed state-to-command '
+              f'latency p50 {rt["p50_ms"]:.3f} ms, p99 {rt["p99_ms"]:.3f} ms')
+        print('CPU per node: ' + ', '.join(f'{name} {pct:.0f} %'
+                                           for name, pct in rt['cpu_pct'].items()))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
