@@ -11,6 +11,7 @@ Two forms of the same loop:
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Optional, Tuple
 
 from ebac_ros.core.drive import Drive
@@ -69,31 +70,40 @@ class LoopModel:
     # -- realizable loop ---------------------------------------------------------------------
     def n_states(self) -> int:
         """Return the number of states of the realizable loop (4 plant states + the drive's)."""
-        return 4 + (0 if self.drive is None else self.drive.realization()[0].shape[0])
+        return int(self.augmented()[0].shape[0])
 
     def augmented(self) -> Tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
         """
-        Return (A, B_v, B_d, C_tau, D_tau) of the realizable loop at psi = 1.
+        Return (A, B_v, B_d, C_tau, D_tau) of the realizable loop at psi = 1 (read-only arrays).
 
         Notes
         -----
         z = (x, x_d); x' = A_p x + b (C_d x_d + D_d v) + E d, x_d' = A_d x_d + B_d v, with the
-        exact split of :meth:`FlexibleJointPlant.linear_split`; tau = C_d x_d + D_d v.
+        exact split of :meth:`FlexibleJointPlant.linear_split`; tau = C_d x_d + D_d v. Built
+        once per model: every frozen-pole evaluation needs it, and the drive's sectioned
+        realization costs more than the eigenvalues themselves.
 
         """
+        return self._augmented
+
+    @cached_property
+    def _augmented(self) -> Tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
         a_p, b_p, e_p = self.plant.linear_split()
         if self.drive is None:
-            return a_p, b_p, e_p, np.zeros(4), 1.0
-        a_d, b_d, c_d, d_d = self.drive.realization()
-        nd = a_d.shape[0]
-        a = np.zeros((4 + nd, 4 + nd))
-        a[:4, :4] = a_p
-        a[:4, 4:] = np.outer(b_p, c_d)
-        a[4:, 4:] = a_d
-        b_v = np.concatenate([b_p * d_d, b_d])
-        b_d_vec = np.concatenate([e_p, np.zeros(nd)])
-        c_tau = np.concatenate([np.zeros(4), c_d])
-        return a, b_v, b_d_vec, c_tau, d_d
+            parts = (a_p, b_p, e_p, np.zeros(4))
+            d_d = 1.0
+        else:
+            a_d, b_d, c_d, d_d = self.drive.realization()
+            nd = a_d.shape[0]
+            a = np.zeros((4 + nd, 4 + nd))
+            a[:4, :4] = a_p
+            a[:4, 4:] = np.outer(b_p, c_d)
+            a[4:, 4:] = a_d
+            parts = (a, np.concatenate([b_p * d_d, b_d]), np.concatenate([e_p, np.zeros(nd)]),
+                     np.concatenate([np.zeros(4), c_d]))
+        for array in parts:
+            array.setflags(write=False)  # shared by every caller: nobody may change it
+        return parts[0], parts[1], parts[2], parts[3], float(d_d)
 
     def frozen_matrix(self, psi_value: float) -> FloatArray:
         """Return the realizable loop's open-loop matrix with sin(x3) = psi x3 frozen."""

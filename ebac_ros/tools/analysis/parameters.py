@@ -183,7 +183,7 @@ class ParameterTracker:
         """Return the loop model of the current joint_sim parameters."""
         self.freeze()
         if self._model is None or self._model[0] != self._model_version:
-            self._model = (self._model_version, _cached(build_model(self.values(MODEL_NODE))))
+            self._model = (self._model_version, build_model(self.values(MODEL_NODE)))
         return self._model[1]
 
     def controller(self) -> Optional[EbacParams]:
@@ -230,30 +230,6 @@ class ParameterTracker:
                 'recorded': len(recorded),
             }
         return out
-
-
-def _cached(model: LoopModel) -> LoopModel:
-    """
-    Return ``model`` with its augmented realization computed once (same numbers, faster).
-
-    :meth:`LoopModel.augmented` rebuilds the drive's realization on every call, which is most
-    of the cost of :func:`analyze_poles`; the analysis calls it thousands of times.
-    """
-    return _CachedLoopModel(plant=model.plant, drive=model.drive)
-
-
-class _CachedLoopModel(LoopModel):
-    """A LoopModel whose augmented realization is computed once (read-only arrays)."""
-
-    def augmented(self) -> Any:
-        """Return the cached (A, B_v, B_d, C_tau, D_tau)."""
-        cached = self.__dict__.get('_augmented')
-        if cached is None:
-            cached = LoopModel.augmented(self)
-            for array in cached[:4]:
-                array.setflags(write=False)
-            object.__setattr__(self, '_augmented', cached)
-        return cached
 
 
 def changes_table(changes: List[ParameterChange]) -> List[Mapping[str, Any]]:

@@ -263,8 +263,7 @@ class RunBagWriter:
 
     def pole_messages(self, run: Run, indices: np.ndarray) -> Tuple[List[bytes], List[bytes]]:
         """Return (poles, dominant) messages of ``run`` at the samples ``indices``."""
-        from ebac_ros.tools.analysis.parameters import _cached
-        model = _cached(self.model)
+        model = self.model
         poles_msgs: List[bytes] = []
         dominant: List[List[float]] = []
         stamps = np.round(run.t[indices] * NS).astype(np.int64)
