@@ -43,9 +43,8 @@ class Listener:
         rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']))
         self.node = rclpy.create_node('e2e_listener', context=self.context)
         self.raw = {topic: [] for topic in topics}
-        for topic in topics:
-            self.node.create_subscription(JointState, topic, self.raw[topic].append, DATA_QOS,
-                                          raw=True)
+        self.subs = {topic: self.node.create_subscription(
+            JointState, topic, self.raw[topic].append, DATA_QOS, raw=True) for topic in topics}
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
 
@@ -58,6 +57,17 @@ class Listener:
                 return False
             self.executor.spin_once(timeout_sec=0.02)
         return True
+
+    def wait_connected(self, procs, timeout_s=60.0):
+        """
+        Spin until every subscription but /joint_states has a publisher.
+
+        joint_sim only waits for its own subscribers; discovery of the other publishers can take
+        seconds on a loaded machine, so a test starts joint_sim after this.
+        """
+        subs = [sub for topic, sub in self.subs.items() if topic != '/joint_states']
+        assert self.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs),
+                               timeout_s, procs), 'the nodes did not connect'
 
     def spin_for(self, wall_s):
         end = time.monotonic() + wall_s
@@ -116,6 +126,7 @@ def test_nodes_start_from_the_colcon_install_and_talk(colcon_install, env):
             procs.append(procutil.start_process(node_cmd(
                 name, 'use_sim_time:=true', executable=exe[name], params_file=params_file),
                 install_env))
+        listener.wait_connected(procs)
         sim = procutil.start_process(node_cmd(
             'joint_sim', 'duration_s:=0.2', 'wait_for_subscribers:=3', 'start_delay_s:=0.5',
             executable=exe['joint_sim'], params_file=params_file), install_env)
@@ -144,6 +155,7 @@ def test_lockstep_run_equals_simulate_sampled(env):
     try:
         for name in ('ebac_controller', 'dpm_monitor'):
             procs.append(procutil.start_process(node_cmd(name, 'use_sim_time:=true'), env))
+        listener.wait_connected(procs)
         sim = procutil.start_process(node_cmd(
             'joint_sim', 'use_sim_time:=true', 'duration_s:=1.0', 'wait_for_subscribers:=3',
             'start_delay_s:=0.5'), env)
@@ -186,6 +198,7 @@ def test_a_gain_change_takes_effect_within_one_sample_and_bad_values_are_refused
     try:
         for name in ('ebac_controller', 'dpm_monitor'):
             procs.append(procutil.start_process(node_cmd(name, 'use_sim_time:=true'), env))
+        listener.wait_connected(procs)
         procs.append(procutil.start_process(node_cmd(
             'joint_sim', 'use_sim_time:=true', 'duration_s:=600.0', 'wait_for_subscribers:=3',
             'start_delay_s:=0.5'), env))

@@ -52,8 +52,8 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch):
     def on_state(data):
         received.append((time.time_ns(), conv.cdr_stamp_ns(data)))
 
-    node.create_subscription(JointState, '/ebac_controller/state', on_state, DATA_QOS,
-                             raw=True)
+    state_sub = node.create_subscription(JointState, '/ebac_controller/state', on_state,
+                                         DATA_QOS, raw=True)
     # Also on /joint_states, so that joint_sim waits for this node too.
     node.create_subscription(JointState, '/joint_states', lambda data: None, DATA_QOS,
                              raw=True)
@@ -63,6 +63,11 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch):
     try:
         for name in ('ebac_controller', 'dpm_monitor'):
             procs.append(procutil.start_process(_cmd(name), env))
+        # joint_sim waits for its subscribers only; be connected to the controller first.
+        end = time.monotonic() + 60.0
+        while state_sub.get_publisher_count() < 1 and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert state_sub.get_publisher_count() >= 1, 'no controller'
         sim = procutil.start_process(
             _cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={DURATION_S}',
                  'wait_for_subscribers:=3', 'start_delay_s:=0.5'),

@@ -27,7 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 DURATION_S = 1.0
 POLE_TIMES_S = (0.0, 0.5)
@@ -81,6 +81,10 @@ class Collector:
             for key, topic in self.TOPICS.items()]
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
+
+    def subscriptions_on(self, topics: Sequence[str]) -> List[Any]:
+        """Return the collector's subscriptions on ``topics``."""
+        return [sub for sub in self._subs if sub.topic_name in topics]
 
     def foreign_nodes(self) -> List[str]:
         """Return the other nodes (and the topics of the package) visible on this domain."""
@@ -174,6 +178,32 @@ def _tail(path: Path, lines: int = 15) -> str:
         return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
     except OSError:
         return ''
+
+
+def _wait_connected(collector: Collector, procs: Dict[str, subprocess.Popen], record: bool,
+                    deadline: float, log_dir: Path) -> None:
+    """Spin until the collector (and the recorder) subscribe to the controller and monitor."""
+    node = collector.node
+    topics = ('/ebac_controller/state', '/dpm_monitor/poles', '/dpm_monitor/dominant')
+
+    def connected() -> bool:
+        if any(s.get_publisher_count() < 1 for s in collector.subscriptions_on(topics)):
+            return False
+        if record:
+            for topic in topics:
+                nodes = {info.node_name for info in node.get_subscriptions_info_by_topic(topic)}
+                if 'mcap_recorder' not in nodes:
+                    return False
+        return True
+
+    while not connected():
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                raise RuntimeError(f'{name} exited with code {proc.returncode}:\n'
+                                   f'{_tail(log_dir / f"{name}.log")}')
+        if time.monotonic() > deadline:
+            raise TimeoutError('the nodes did not connect')
+        collector.spin_for(0.05)
 
 
 def _complete(collector: Collector, samples: int) -> bool:
@@ -271,13 +301,17 @@ def run_demo(args: argparse.Namespace) -> int:
     ok = True
     try:
         _log('starting nodes: ' + ', '.join(name for name, _ in specs))
+        deadline = time.monotonic() + RUN_TIMEOUT_S
         for name, params in specs:
+            if name == 'joint_sim':
+                # Discovery can take seconds on a loaded machine, and joint_sim only waits for
+                # subscriptions on /joint_states: start it once every other connection is up.
+                _wait_connected(collector, procs, record, deadline, log_dir)
             logs[name] = open(log_dir / f'{name}.log', 'w')
             procs[name] = subprocess.Popen(
                 node_command(name, params_file, params), env=env, stdin=subprocess.DEVNULL,
                 stdout=logs[name], stderr=subprocess.STDOUT, start_new_session=True)
         sim = procs['joint_sim']
-        deadline = time.monotonic() + RUN_TIMEOUT_S
         announced = False
         while sim.poll() is None:
             if time.monotonic() > deadline:
@@ -294,8 +328,8 @@ def run_demo(args: argparse.Namespace) -> int:
         if sim.returncode != 0:
             raise RuntimeError(f'joint_sim exited with code {sim.returncode}:\n'
                                f'{_tail(log_dir / "joint_sim.log")}')
-        _log(f'joint_sim finished; collecting the last messages '
-             f'({len(collector.raw["state"])} states so far)')
+        _log('joint_sim finished; collecting the last messages (so far: '
+             + ', '.join(f'{len(v)} {k}' for k, v in collector.raw.items()) + ')')
         end = time.monotonic() + LAST_MESSAGES_S
         while time.monotonic() < end and not _complete(collector, samples):
             collector.spin_for(0.05)
