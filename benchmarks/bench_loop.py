@@ -222,14 +222,18 @@ def realtime(seconds, executor_kind, timeout_s=60.0):
     def on_state(data):
         latencies_ns.append(time.time_ns() - cdr_stamp_ns(data))
 
-    observer.create_subscription(JointState, '/ebac_controller/state', on_state, DATA_QOS,
-                                 raw=True)
+    state_sub = observer.create_subscription(JointState, '/ebac_controller/state', on_state,
+                                             DATA_QOS, raw=True)
     executor = make_executor(context, 'events')
     executor.add_node(observer)
     procs = {}
     try:
         for name in ('ebac_controller', 'dpm_monitor'):
             procs[name] = start(node_cmd(name), env, stderr=subprocess.DEVNULL)
+        # joint_sim waits for its own subscribers only: connect the observer first.
+        deadline = time.monotonic() + timeout_s
+        while state_sub.get_publisher_count() < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
         procs['joint_sim'] = sim = start(
             node_cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={seconds}',
                      'wait_for_subscribers:=2'),
