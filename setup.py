@@ -32,7 +32,8 @@ setup(
     zip_safe=True,
     maintainer='ebac_ros maintainers',
     maintainer_email='ebac-ros@example.com',
-    description='Error-based adaptive controller (E-BAC) with dynamic pole motion (DPM) for ROS 2.',
+    description=('Error-based adaptive controller (E-BAC) with dynamic pole motion (DPM) '
+                 'for ROS 2.'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
