@@ -86,6 +86,9 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                    'subscribers to connect', 0.0, 60.0),
         'duration_s': ParamSpec(0.0, 'Stop after this much simulated time (s); 0 = run forever',
                                 0.0, 1e7),
+        'wait_for_subscribers': ParamSpec(
+            1, 'Lockstep: before the first sample wait until this many subscriptions on '
+            '/joint_states are matched and a command publisher is (0 = start at once)', 0, 10000),
         'substeps': ParamSpec(1, 'Sub-steps per sample for the residual x3 - sin(x3)', 1, 1000,
                               read_only=True),
         'initial_state': ParamSpec([0.0, 0.0, 0.0, 0.0], 'Initial (x1, x2, x3, x4): motor and '
