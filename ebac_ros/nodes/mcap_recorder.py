@@ -15,6 +15,16 @@ Shutdown: SIGINT and SIGTERM end the spin (rclpy installs handlers for both; SIG
 covered here if it was not) and ``destroy_node`` writes the summary and closes the file. After
 a SIGKILL every chunk finished before is in the file; ``ebac_recover_bag`` restores them.
 Chunks are closed at ``chunk_size_bytes`` and at least every ``flush_period_s``.
+
+Parameter snapshots: a node declares its parameters (``new_parameters`` on /parameter_events)
+when it starts, usually before the recorder's subscription has matched, so the bag would miss
+them. For each node named in ``parameter_nodes`` the recorder therefore asks the node for all
+its parameters once it is in the graph (``list_parameters`` then ``get_parameters`` of
+:class:`rclpy.parameter_client.AsyncParameterClient`, asynchronously: recording goes on
+meanwhile) and writes one MCAP metadata record per node, named ``ebac_ros/parameters``, with
+the keys ``node`` (full name, e.g. ``/joint_sim``), ``yaml`` (``{name: value}``) and
+``stamp_ns`` (system time of the reply). One snapshot per node and run: later changes are on
+/parameter_events.
 """
 
 import functools
@@ -24,7 +34,7 @@ from pathlib import Path
 import signal
 import sys
 import time
-from typing import Any, Dict, List, Optional, Set
+from typing import Any, Dict, List, Optional, Set, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
@@ -38,13 +48,32 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 import rclpy.logging
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+import yaml
 
 #: The package's topics (contract table), /parameter_events, /diagnostics and /clock.
 DEFAULT_TOPICS = list(TOPIC_QOS)
 
 #: Messages taken per callback beyond the one the executor delivered.
 DRAIN_LIMIT = 256
+
+#: Nodes whose parameters are snapshotted into the bag by default.
+DEFAULT_PARAMETER_NODES = ['joint_sim', 'ebac_controller', 'dpm_monitor']
+#: Name of the metadata record of one node's parameter snapshot.
+PARAMETERS_METADATA = 'ebac_ros/parameters'
+#: Period of the look-up for nodes to snapshot, and how long one snapshot may take.
+SNAPSHOT_PERIOD_S = 0.1
+SNAPSHOT_TIMEOUT_S = 5.0
+
+
+def _plain_value(value: Any) -> Any:
+    """Return a parameter value as YAML-safe Python (bytes as ints, arrays as lists)."""
+    if isinstance(value, bytes):
+        return list(value)
+    if isinstance(value, (list, tuple)):
+        return [_plain_value(v) for v in value]
+    return value
 
 
 def message_class(type_name: str) -> Any:
@@ -88,6 +117,10 @@ class McapRecorder(Node):
             description='close the open chunk at least this often (0 = only by size); bounds '
                         'what a SIGKILL loses',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
+        self.declare_parameter('parameter_nodes', DEFAULT_PARAMETER_NODES, ParameterDescriptor(
+            description="nodes whose parameters are written into the bag once they appear "
+                        "(metadata 'ebac_ros/parameters'); a name without '/' matches any "
+                        'namespace', **read_only))
 
         self._wanted: List[str] = list(self.get_parameter('topics').value)
         compression = str(self.get_parameter('compression').value)
@@ -123,6 +156,17 @@ class McapRecorder(Node):
             1.0, self._publish_diagnostics, clock=self._steady)
         self._flush_timer = None
         self._set_flush_timer(float(self.get_parameter('flush_period_s').value))
+        self._parameter_nodes: List[str] = [
+            str(n) for n in self.get_parameter('parameter_nodes').value if str(n)]
+        self._snapshotted: Set[str] = set()
+        self._parameter_clients: Dict[str, AsyncParameterClient] = {}
+        #: node -> (request token, monotonic start) of the snapshot in flight
+        self._snapshots_pending: Dict[str, Tuple[int, float]] = {}
+        self._snapshot_token = 0
+        self._snapshot_timer = None
+        if self._parameter_nodes:
+            self._snapshot_timer = self.create_timer(
+                SNAPSHOT_PERIOD_S, self._snapshot_parameters, clock=self._steady)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._discover()
@@ -153,6 +197,85 @@ class McapRecorder(Node):
             self._flush_timer = None
         if period_s > 0.0:
             self._flush_timer = self.create_timer(period_s, self._flush, clock=self._steady)
+
+    # ------------------------------------------------------------------ parameter snapshots
+    def _wanted_node(self, name: str, namespace: str) -> Optional[str]:
+        full = namespace.rstrip('/') + '/' + name
+        for entry in self._parameter_nodes:
+            if entry == full or ('/' not in entry and entry == name):
+                return full
+        return None
+
+    def _snapshot_parameters(self) -> None:
+        if self._writer is None:
+            return
+        now = time.monotonic()
+        for node, (_token, started) in list(self._snapshots_pending.items()):
+            if now - started > SNAPSHOT_TIMEOUT_S:
+                self.get_logger().warning(f'Parameter snapshot of {node} timed out; retrying')
+                del self._snapshots_pending[node]
+        for name, namespace in self.get_node_names_and_namespaces():
+            node = self._wanted_node(name, namespace)
+            if node is None or node in self._snapshotted or node in self._snapshots_pending:
+                continue
+            client = self._parameter_clients.get(node)
+            if client is None:
+                client = self._parameter_clients[node] = AsyncParameterClient(self, node)
+            if not client.services_are_ready():
+                continue
+            self._snapshot_token += 1
+            token = self._snapshot_token
+            self._snapshots_pending[node] = (token, now)
+            client.list_parameters(callback=functools.partial(
+                self._on_parameter_names, node, token))
+
+    def _current(self, node: str, token: int) -> bool:
+        pending = self._snapshots_pending.get(node)
+        return pending is not None and pending[0] == token and self._writer is not None
+
+    def _failed(self, node: str, token: int, what: str, err: Exception) -> None:
+        if self._current(node, token):
+            del self._snapshots_pending[node]
+            self.get_logger().warning(f'{what} of {node} failed ({err}); retrying')
+
+    def _on_parameter_names(self, node: str, token: int, future: Any) -> None:
+        if not self._current(node, token):
+            return
+        try:
+            names = sorted(future.result().result.names)
+        except Exception as err:  # the node went away, or the service failed
+            self._failed(node, token, 'list_parameters', err)
+            return
+        self._parameter_clients[node].get_parameters(names, callback=functools.partial(
+            self._on_parameter_values, node, token, names))
+
+    def _on_parameter_values(self, node: str, token: int, names: List[str],
+                             future: Any) -> None:
+        if not self._current(node, token):
+            return
+        try:
+            values = list(future.result().values)
+            if len(values) != len(names):
+                raise RuntimeError(f'{len(values)} values for {len(names)} names')
+            snapshot = {name: _plain_value(parameter_value_to_python(value))
+                        for name, value in zip(names, values)}
+            text = yaml.safe_dump(snapshot, default_flow_style=False, sort_keys=True)
+        except Exception as err:
+            self._failed(node, token, 'get_parameters', err)
+            return
+        writer = self._writer
+        assert writer is not None
+        del self._snapshots_pending[node]
+        try:
+            writer.add_metadata(PARAMETERS_METADATA, {
+                'node': node, 'yaml': text, 'stamp_ns': str(time.time_ns())})
+        except OSError as err:
+            self._write_errors += 1
+            self.get_logger().error(f'Cannot write the parameters of {node}: {err}')
+            return
+        self._snapshotted.add(node)
+        self.get_logger().info(
+            f'Parameter snapshot of {node}: {len(snapshot)} parameters written to the bag')
 
     # ------------------------------------------------------------------ recording
     @property
@@ -260,6 +383,7 @@ class McapRecorder(Node):
             KeyValue(key='bytes_written', value=str(size)),
             KeyValue(key='elapsed_s', value=f'{time.monotonic() - self._started_s:.1f}'),
             KeyValue(key='waiting_for', value=' '.join(waiting)),
+            KeyValue(key='parameter_snapshots', value=' '.join(sorted(self._snapshotted))),
         ] + [KeyValue(key=f'count {topic}', value=str(n)) for topic, n in counts.items()]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
