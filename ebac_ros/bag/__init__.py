@@ -7,16 +7,19 @@ Nothing here imports rclpy: the analysis reads bags where ROS is not installed.
 from ebac_ros.bag.reader import (
     decode_float64, decode_float64_multiarray, decode_joint_states, decode_parameter_event,
     iter_batches, iter_raw, JointStateBatch, MessageBatch, message_counts, ParameterEventRecord,
-    RawMessages, read_parameter_events, read_raw, scan, topic_types,
+    PARAMETERS_METADATA, RawMessages, read_metadata, read_parameter_events,
+    read_parameter_snapshots, read_raw, scan, topic_types,
 )
 from ebac_ros.bag.recover import recover
 from ebac_ros.bag.schemas import msgdef, type_hash
 from ebac_ros.bag.writer import BagWriter, default_bag_path, qos_profiles_yaml
 
 __all__ = [
-    'BagWriter', 'JointStateBatch', 'MessageBatch', 'ParameterEventRecord', 'RawMessages',
+    'BagWriter', 'JointStateBatch', 'MessageBatch', 'PARAMETERS_METADATA',
+    'ParameterEventRecord', 'RawMessages',
     'decode_float64', 'decode_float64_multiarray', 'decode_joint_states',
     'decode_parameter_event', 'default_bag_path', 'iter_batches', 'iter_raw', 'message_counts',
-    'msgdef', 'qos_profiles_yaml', 'read_parameter_events', 'read_raw', 'recover', 'scan',
+    'msgdef', 'qos_profiles_yaml', 'read_metadata', 'read_parameter_events',
+    'read_parameter_snapshots', 'read_raw', 'recover', 'scan',
     'topic_types', 'type_hash',
 ]

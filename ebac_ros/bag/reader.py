@@ -261,6 +261,71 @@ def scan(path: PathLike, topics: Optional[Iterable[str]] = None,
         handle.close()
 
 
+def read_metadata(path: PathLike, name: Optional[str] = None) -> List[Dict[str, str]]:
+    """
+    Return the entries of the file's Metadata records (those named ``name``; all when None).
+
+    Only top-level records are read (MCAP writers put Metadata records outside chunks): chunks
+    are skipped by their length, not decompressed, so this is fast on large bags and also
+    reads a bag without summary or with a cut-off end. The records come in file order; with
+    ``name`` None each entry dict gets the record name under the key ``''``.
+    """
+    out: List[Dict[str, str]] = []
+    handle, buf = _open_buffer(path)
+    try:
+        if bytes(buf[:8]) != MAGIC:
+            raise EbacValueError('path', f'{path} is not an MCAP file (bad magic)')
+        pos, end = 8, len(buf)
+        while pos + 9 <= end:
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            body = pos + 9
+            stop = body + length
+            if stop > end or opcode in (OP_DATA_END, OP_FOOTER):
+                break
+            if opcode == OP_METADATA:
+                try:
+                    record, p = _string(buf, body)
+                    meta, p = _string_map(buf, p)
+                except (struct.error, UnicodeDecodeError):
+                    break
+                if name is None:
+                    out.append({'': record, **meta})
+                elif record == name:
+                    out.append(meta)
+            pos = stop
+    finally:
+        if isinstance(buf, mmap.mmap):
+            buf.close()
+        handle.close()
+    return out
+
+
+#: Name of the metadata records holding one node's parameters (written by mcap_recorder).
+PARAMETERS_METADATA = 'ebac_ros/parameters'
+
+
+def read_parameter_snapshots(path: PathLike) -> Dict[str, Tuple[int, Dict[str, Any]]]:
+    """
+    Return {node: (stamp_ns, {name: value})} of the bag's parameter snapshot records.
+
+    ``node`` is the full node name (``/joint_sim``), ``stamp_ns`` the system time of the
+    snapshot (0 when unknown). Records whose YAML does not parse to a mapping are skipped;
+    a later record of the same node replaces an earlier one.
+    """
+    import yaml
+    out: Dict[str, Tuple[int, Dict[str, Any]]] = {}
+    for entry in read_metadata(path, PARAMETERS_METADATA):
+        try:
+            values = yaml.safe_load(entry.get('yaml', ''))
+            stamp_ns = int(entry.get('stamp_ns', '0') or 0)
+        except (yaml.YAMLError, ValueError):
+            continue
+        node = entry.get('node', '')
+        if node and isinstance(values, dict):
+            out[node] = (stamp_ns, {str(k): v for k, v in values.items()})
+    return out
+
+
 def summary(path: PathLike) -> Any:
     """Return the ``mcap`` Summary of a finished file, or None (no or unreadable summary)."""
     from mcap.reader import SeekingReader

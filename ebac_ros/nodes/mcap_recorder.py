@@ -37,6 +37,7 @@ import time
 from typing import Any, Dict, List, Optional, Set, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from ebac_ros.bag.reader import PARAMETERS_METADATA
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
@@ -60,8 +61,6 @@ DRAIN_LIMIT = 256
 
 #: Nodes whose parameters are snapshotted into the bag by default.
 DEFAULT_PARAMETER_NODES = ['joint_sim', 'ebac_controller', 'dpm_monitor']
-#: Name of the metadata record of one node's parameter snapshot.
-PARAMETERS_METADATA = 'ebac_ros/parameters'
 #: Period of the look-up for nodes to snapshot, and how long one snapshot may take.
 SNAPSHOT_PERIOD_S = 0.1
 SNAPSHOT_TIMEOUT_S = 5.0
