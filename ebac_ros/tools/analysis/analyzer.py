@@ -17,7 +17,7 @@ from typing import Any, Dict, List, Optional, TextIO
 
 import numpy as np
 
-from ebac_ros.bag import decode_parameter_event, iter_batches
+from ebac_ros.bag import decode_parameter_event, iter_batches, read_parameter_snapshots
 from ebac_ros.bag.reader import summary as bag_summary
 from ebac_ros.core import (analyze_poles, DominantPair, PoleReport, step_metrics,
                            StepMetrics)
@@ -224,6 +224,7 @@ class BagAnalyzer:
         files = _mcap_files(self.path)
         self.out.size_bytes = sum(f.stat().st_size for f in files)
         self._read_summaries(files)
+        self._read_snapshots(files)
         progress = _Progress(self.options.progress, self.out.label)
         done_bytes = 0
         for file in files:
@@ -263,6 +264,17 @@ class BagAnalyzer:
         limit = int(self.options.pole_check_max)
         if limit > 0 and known and total_poles > limit:
             self.check.stride = int(math.ceil(total_poles / limit))
+
+    def _read_snapshots(self, files: List[Path]) -> None:
+        """Take the recorder's parameter snapshots (metadata records) as the start values."""
+        for file in files:
+            try:
+                snapshots = read_parameter_snapshots(file)
+            except (OSError, EbacValueError) as err:
+                self.out.warnings.append(f'cannot read the parameter snapshots of {file}: {err}')
+                continue
+            for node, (stamp_ns, values) in snapshots.items():
+                self.params.add_snapshot(node, stamp_ns, values)
 
     def _batch(self, messages: List[Any]) -> None:
         """Process one chunk: the data between parameter events, then each event, in order."""
@@ -466,8 +478,9 @@ class BagAnalyzer:
             if not keys:
                 continue
             out.warnings.append(
-                f'/parameter_events lacks {len(keys)} parameter(s) of {node} (recorder started '
-                f'late?): taken from preset {self.options.preset!r}: '
+                f'neither a parameter snapshot nor /parameter_events holds {len(keys)} '
+                f'parameter(s) of {node} (recorder started late?): taken from preset '
+                f'{self.options.preset!r}: '
                 + ', '.join(keys[:6]) + (' ...' if len(keys) > 6 else ''))
         if out.samples == 0:
             out.warnings.append(f'no controller states ({TOPICS["state"]}) in the bag')

@@ -245,10 +245,10 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
     p = doc['parameters']
     lines += ['### Parameters', '']
     for node, info in p['nodes'].items():
-        text = f'- {node}: {info["source"]}'
+        text = f'- {node}: {info["source"]} (from {info["origin"]})'
         if info['from_preset']:
-            text += (f' — **{len(info["from_preset"])} parameter(s) not in /parameter_events, '
-                     f'taken from preset `{p["preset"]}`**')
+            text += (f' — **{len(info["from_preset"])} parameter(s) neither in a parameter '
+                     f'snapshot nor on /parameter_events, taken from preset `{p["preset"]}`**')
         lines.append(text)
     lines.append('- controller: ' + ', '.join(f'{k} = {_fmt(v)}'
                                               for k, v in p['controller'].items()))

@@ -1,10 +1,14 @@
 """
-The nodes' parameters as a bag recorded them on ``/parameter_events``, with a preset fallback.
+The nodes' parameters as a bag recorded them, with a preset fallback.
 
 Nodes publish their declared parameters (``new_parameters``) when they start and every later
-``ros2 param set`` (``changed_parameters``). A recorder started after a node misses that node's
-declarations; the parameters the analysis needs and did not find are then taken from the
-preset, and the report says which.
+``ros2 param set`` (``changed_parameters``) on ``/parameter_events``. A recorder started after a
+node misses that node's declarations, so ``mcap_recorder`` also writes a snapshot of each
+node's parameters as a metadata record (``ebac_ros/parameters``). Precedence: the snapshot
+gives the values at the start of the bag; declarations logged before the snapshot replace them
+(they are earlier), and every later event is a change on top. The parameters the analysis
+needs and found in neither are taken from the preset. The report names the source of each
+node's parameters: ``metadata snapshot``, ``parameter events`` or ``preset fallback``.
 """
 
 from dataclasses import dataclass, field
@@ -24,6 +28,10 @@ MODEL_KEYS = tuple(k for k in PARAMETERS[MODEL_NODE] if k.startswith(('plant.', 
 #: Parameters of the controller that define its gain law.
 CONTROLLER_KEYS = ('law', 'alpha', 'beta', 'k_pf', 'k_vf', 'kp_law', 'kv_law', 'effort_limit')
 REQUIRED = {MODEL_NODE: MODEL_KEYS, CONTROLLER_NODE: CONTROLLER_KEYS}
+#: Where a parameter value came from (the report's wording).
+FROM_SNAPSHOT = 'metadata snapshot'
+FROM_EVENTS = 'parameter events'
+FROM_PRESET = 'preset fallback'
 
 
 @dataclass
@@ -92,6 +100,10 @@ class ParameterTracker:
     events: int = 0
     version: int = 0
     frozen: Optional[Dict[str, List[str]]] = None
+    #: {node: {parameter: FROM_SNAPSHOT or FROM_EVENTS}} of the recorded start values
+    origin: Dict[str, Dict[str, str]] = field(default_factory=dict)
+    #: {node: system time (ns) of its parameter snapshot}
+    snapshots: Dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         """Load the preset."""
@@ -101,14 +113,41 @@ class ParameterTracker:
         self._controller: Optional[Tuple[int, Optional[EbacParams]]] = None
         self._model_version = 0
 
-    # -- events ------------------------------------------------------------------------------
+    # -- snapshots and events ----------------------------------------------------------------
+    def add_snapshot(self, node: str, stamp_ns: int, values: Mapping[str, Any]) -> None:
+        """
+        Take a node's parameter snapshot (metadata record) as its values at the bag's start.
+
+        Call before the events are streamed. ``stamp_ns`` is the snapshot's system time, on
+        the clock of the events' log times.
+        """
+        name = _node_name(node)
+        self.snapshots[name] = int(stamp_ns)
+        recorded = self.recorded.setdefault(name, {})
+        origin = self.origin.setdefault(name, {})
+        for key, value in values.items():
+            if key not in recorded:
+                recorded[key] = value
+                origin[key] = FROM_SNAPSHOT
+
     def on_event(self, log_time_ns: int, event: ParameterEventRecord) -> None:
         """Take one decoded ParameterEvent."""
         self.events += 1
         node = _node_name(event.node)
         values = self.recorded.setdefault(node, {})
+        origin = self.origin.setdefault(node, {})
+        snapshot_ns = self.snapshots.get(node)
+        before_snapshot = snapshot_ns is not None and int(log_time_ns) < snapshot_ns
+        for name, _value in event.new:
+            if name not in values or (before_snapshot and origin.get(name) == FROM_SNAPSHOT):
+                origin[name] = FROM_EVENTS
         for kind, items in (('new', event.new), ('changed', event.changed)):
             for name, value in items:
+                if (kind == 'new' and before_snapshot and name in values
+                        and self.frozen is None):
+                    # declared before the snapshot was taken: the earlier start value
+                    values[name] = value
+                    continue
                 known = name in values
                 if known and _same(values[name], value):
                     continue
@@ -228,8 +267,19 @@ class ParameterTracker:
                 'from_preset': lost,
                 'declared_late': late,
                 'recorded': len(recorded),
+                'origin': self._origin_text(node, lost),
             }
         return out
+
+    def _origin_text(self, node: str, lost: List[str]) -> str:
+        """Return the sources of the node's required start values, e.g. 'metadata snapshot'."""
+        origin = self.origin.get(node, {})
+        found = {origin.get(key, FROM_EVENTS) for key in REQUIRED.get(node, ())
+                 if key not in lost}
+        names = [n for n in (FROM_SNAPSHOT, FROM_EVENTS) if n in found]
+        if lost:
+            names.append(FROM_PRESET)
+        return ' + '.join(names) or FROM_PRESET
 
 
 def changes_table(changes: List[ParameterChange]) -> List[Mapping[str, Any]]:
