@@ -39,8 +39,15 @@ def test_analyze_a_bag_recorded_by_the_demo(tmp_path, ros_env):
     check = doc['pole_check']
     assert check['checked'] > 0 and check['unpaired'] == 0
     assert check['max_relative_difference'] < 1e-9
-    # The recorder may start after a node declared its parameters: then the report says so.
-    for node, info in doc['parameters']['nodes'].items():
-        if info['from_preset']:
-            assert any(node in w and 'taken from preset' in w for w in doc['warnings'])
+    # The nodes declare their parameters before the recorder's /parameter_events subscription
+    # matches; the recorder's parameter snapshots must make the bag complete on its own.
+    nodes = doc['parameters']['nodes']
+    assert set(nodes) == {'joint_sim', 'ebac_controller'}
+    for node, info in nodes.items():
+        assert info['from_preset'] == [] and info['source'] == 'bag', (node, info)
+        assert 'preset fallback' not in info['origin'], (node, info)
+        assert info['origin'] in ('metadata snapshot', 'parameter events',
+                                  'metadata snapshot + parameter events'), (node, info)
+    assert not any('taken from preset' in w for w in doc['warnings']), doc['warnings']
+    assert 'preset fallback' not in (tmp_path / 'analysis' / 'report.md').read_text()
     assert (tmp_path / 'analysis' / 'report.md').is_file()
