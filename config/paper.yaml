@@ -67,3 +67,8 @@ dpm_monitor:
       poles_im: [1.177007, -1.177007]
       gain: 10.0
       filter_tau_s: 1.0e-5
+mcap_recorder:
+  ros__parameters:
+    output_dir: bags
+    prefix: ebac_paper
+    compression: zstd

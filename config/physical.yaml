@@ -69,3 +69,8 @@ dpm_monitor:
       g_m_s2: 9.81
     drive:
       enabled: false
+mcap_recorder:
+  ros__parameters:
+    output_dir: bags
+    prefix: ebac_physical
+    compression: zstd

@@ -37,6 +37,8 @@ START_DELAY_S = 0.5
 START_DELAY_RECORDING_S = 1.5
 RUN_TIMEOUT_S = 120.0
 LAST_MESSAGES_S = 2.0
+#: Wall time the recorder may take to write its queued messages before it is stopped.
+RECORDER_DRAIN_S = 15.0
 STOP_TIMEOUT_S = 5.0
 DOMAIN_PROBE_S = 1.0
 
@@ -79,8 +81,22 @@ class Collector:
             self.node.create_subscription(JointState, topic, self.raw[key].append, DATA_QOS,
                                           raw=True)
             for key, topic in self.TOPICS.items()]
+        # The recorder reports what it has written on /diagnostics: the demo stops it only
+        # once its counts show every sample (a stop with messages still queued loses them).
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.recorder_counts: Dict[str, int] = {}
+        self._subs.append(self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', self._on_diagnostics, 100))
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if 'mcap_recorder' not in status.name:
+                continue
+            for kv in status.values:
+                if kv.key.startswith('count '):
+                    self.recorder_counts[kv.key[len('count '):]] = int(kv.value)
 
     def subscriptions_on(self, topics: Sequence[str]) -> List[Any]:
         """Return the collector's subscriptions on ``topics``."""
@@ -204,6 +220,18 @@ def _wait_connected(collector: Collector, procs: Dict[str, subprocess.Popen], re
         if time.monotonic() > deadline:
             raise TimeoutError('the nodes did not connect')
         collector.spin_for(0.05)
+
+
+def _wait_recorded(collector: Collector, samples: int) -> None:
+    """Spin until the recorder reports every sample of the run written (or a timeout)."""
+    topics = ('/joint_states', '/ebac_controller/state', '/effort_controller/commands')
+    end = time.monotonic() + RECORDER_DRAIN_S
+    while time.monotonic() < end:
+        if all(collector.recorder_counts.get(t, 0) >= samples for t in topics):
+            return
+        collector.spin_for(0.1)
+    _log('the recorder did not report every sample within '
+         f'{RECORDER_DRAIN_S:g} s: {collector.recorder_counts}')
 
 
 def _complete(collector: Collector, samples: int) -> bool:
@@ -334,6 +362,8 @@ def run_demo(args: argparse.Namespace) -> int:
         while time.monotonic() < end and not _complete(collector, samples):
             collector.spin_for(0.05)
         collector.spin_for(0.2)
+        if record:
+            _wait_recorded(collector, samples)
     except BaseException:
         ok = False
         raise
