@@ -1,0 +1,43 @@
+"""The README stays true to the code: every parameter, tool and topic is documented."""
+
+from pathlib import Path
+import re
+
+from ebac_ros.preset import PARAMETERS
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+README = (REPO / 'README.md').read_text(encoding='utf-8')
+
+
+@pytest.mark.parametrize('node', sorted(PARAMETERS))
+def test_every_parameter_is_in_the_readme_with_its_default(node):
+    section = README.split(f'#### `/{node}`', 1)[1].split('####', 1)[0]
+    for name, spec in PARAMETERS[node].items():
+        if node == 'dpm_monitor' and name.startswith(('plant.', 'drive.')):
+            continue
+        row = next((line for line in section.splitlines() if line.startswith(f'| `{name}`')),
+                   None)
+        assert row is not None, f'{node}.{name} missing from the README'
+        if isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool):
+            assert f'`{spec.default:g}`' in row, f'{node}.{name}: default not {spec.default:g}'
+
+
+def test_every_console_script_is_in_the_readme():
+    setup = (REPO / 'setup.py').read_text(encoding='utf-8')
+    tools = re.findall(r"\('(ebac_\w+)', 'ebac_ros", setup)
+    nodes = re.search(r'_NODES = \(([^)]*)\)', setup).group(1)
+    names = tools + re.findall(r"'(\w+)'", nodes)
+    assert len(names) >= 10
+    for name in names:
+        assert f'`{name}`' in README, f'{name} missing from the README'
+
+
+def test_every_topic_of_the_nodes_is_in_the_readme():
+    for topic in ('/joint_states', '/effort_controller/commands', '/clock',
+                  '/ebac_controller/state', '/ebac_controller/reference', '/dpm_monitor/poles',
+                  '/dpm_monitor/dominant', '/dpm_monitor/markers', '/diagnostics',
+                  '/joint_sim/reset'):
+        assert f'`{topic}`' in README, topic
+    for path in ('config/paper.yaml', 'config/physical.yaml', 'launch/ebac.launch.py'):
+        assert (REPO / path).is_file() and path in README
