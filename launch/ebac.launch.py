@@ -27,8 +27,8 @@ def _preset_params_file(preset):
         get_package_share_directory(PACKAGE), 'config', f'{preset}.yaml')
     if not os.path.isfile(params_file):
         raise RuntimeError(
-            f"preset '{preset}' not found: no {params_file} "
-            f"(installed presets: {_installed_presets()})")
+            f'preset "{preset}" not found: no {params_file} '
+            f'(installed presets: {_installed_presets()})')
     return params_file
 
 

@@ -17,7 +17,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import procutil  # noqa: E402 - needs the test folder on sys.path first
+import procutil  # noqa: E402, I100 - needs the test folder on sys.path first
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 COLCON_BUILD_TIMEOUT_S = 600.0

@@ -24,6 +24,9 @@ import struct
 from typing import Dict, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
+from ebac_ros.core import ControlOutput, DominantPair, PoleReport
+from ebac_ros.core.errors import EbacError
+from ebac_ros.core.poles import dominant_pair_of
 from geometry_msgs.msg import Point
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,10 +34,6 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
-
-from ebac_ros.core import ControlOutput, DominantPair, PoleReport
-from ebac_ros.core.errors import EbacError
-from ebac_ros.core.poles import dominant_pair_of
 
 FloatArray = NDArray[np.float64]
 

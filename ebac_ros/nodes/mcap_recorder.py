@@ -41,9 +41,8 @@ from ebac_ros.bag.reader import PARAMETERS_METADATA
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
-)
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -117,8 +116,8 @@ class McapRecorder(Node):
                         'what a SIGKILL loses',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
         self.declare_parameter('parameter_nodes', DEFAULT_PARAMETER_NODES, ParameterDescriptor(
-            description="nodes whose parameters are written into the bag once they appear "
-                        "(metadata 'ebac_ros/parameters'); a name without '/' matches any "
+            description='nodes whose parameters are written into the bag once they appear '
+                        '(metadata "ebac_ros/parameters"); a name without "/" matches any '
                         'namespace', **read_only))
 
         self._wanted: List[str] = list(self.get_parameter('topics').value)

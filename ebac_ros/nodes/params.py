@@ -18,14 +18,13 @@ a wrong type before any on-set callback runs, with a reason that does not name t
 import math
 from typing import Any, Dict, Iterable, List, Mapping, Optional
 
+from ebac_ros.core.errors import EbacValueError
+from ebac_ros.preset import ParamSpec
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-
-from ebac_ros.core.errors import EbacValueError
-from ebac_ros.preset import ParamSpec
 
 Table = Mapping[str, ParamSpec]
 

@@ -16,10 +16,8 @@ would let the recorder drop ticks under load.
 from typing import Iterable, Sequence
 
 from rclpy.duration import Duration
-from rclpy.qos import (
-    DurabilityPolicy, HistoryPolicy, LivelinessPolicy, qos_profile_parameter_events, QoSProfile,
-    ReliabilityPolicy,
-)
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy,
+                       qos_profile_parameter_events, QoSProfile, ReliabilityPolicy)
 
 DATA_DEPTH = 1000
 

@@ -15,12 +15,9 @@ from pathlib import Path
 import time
 from typing import Any, Dict, List, Optional, TextIO
 
-import numpy as np
-
 from ebac_ros.bag import decode_parameter_event, iter_batches, read_parameter_snapshots
 from ebac_ros.bag.reader import summary as bag_summary
-from ebac_ros.core import (analyze_poles, DominantPair, PoleReport, step_metrics,
-                           StepMetrics)
+from ebac_ros.core import analyze_poles, DominantPair, PoleReport, step_metrics, StepMetrics
 from ebac_ros.core.errors import EbacError, EbacValueError
 from ebac_ros.tools.analysis import decode
 from ebac_ros.tools.analysis.checks import PoleCheck
@@ -29,6 +26,7 @@ from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace
 from ebac_ros.tools.analysis.windows import PendingRows, StampWindow
 from ebac_ros.tools.report import build_result, index_at, ReproductionResult
+import numpy as np
 
 TOPICS = {
     'joint': '/joint_states',

@@ -13,10 +13,9 @@ from dataclasses import dataclass
 import math
 from typing import Any, Dict, Optional
 
-import numpy as np
-
 from ebac_ros.core import analyze_poles, EbacParams, evaluate, LoopModel, PoleReport
 from ebac_ros.core.errors import EbacError
+import numpy as np
 
 #: Relative difference above which a check counts as a mismatch.
 TOLERANCE = 1e-6

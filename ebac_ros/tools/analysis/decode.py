@@ -9,10 +9,9 @@ whose number of poles changes, or a node restarted with other names, still reads
 
 from typing import List, Sequence, Tuple
 
-import numpy as np
-
 from ebac_ros.bag import decode_joint_states, JointStateBatch
 from ebac_ros.core.errors import EbacValueError
+import numpy as np
 
 JOINT_NAMES = ('motor_joint', 'link_joint')
 STATE_NAMES = ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')

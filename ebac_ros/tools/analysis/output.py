@@ -13,11 +13,10 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
-
 from ebac_ros.tools.analysis.analyzer import BagAnalysis, nan_report, SegmentResult
 from ebac_ros.tools.analysis.parameters import changes_table, ParameterChange
 from ebac_ros.tools.report import build_result, format_table, ReproductionResult
+import numpy as np
 
 #: Segment metrics compared between bags and around parameter changes.
 COMPARED = (

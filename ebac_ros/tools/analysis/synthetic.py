@@ -16,12 +16,11 @@ from pathlib import Path
 import struct
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
-import numpy as np
-
 from ebac_ros.bag import BagWriter
 from ebac_ros.core import (analyze_poles, EbacParams, evaluate, JointSimulator, LoopModel,
                            NoRealSolutionError, Run)
 from ebac_ros.tools.analysis.decode import DOMINANT_NAMES, JOINT_NAMES, STATE_NAMES
+import numpy as np
 
 NS = 1_000_000_000
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -161,11 +160,11 @@ def parameter_event_cdr(stamp_ns: int, node: str, new: Optional[Mapping[str, Any
     types = store.types
 
     def value(v: Any) -> Any:
-        fields: Dict[str, Any] = dict(
-            type=0, bool_value=False, integer_value=0, double_value=0.0, string_value='',
-            byte_array_value=np.zeros(0, np.uint8), bool_array_value=np.zeros(0, bool),
-            integer_array_value=np.zeros(0, np.int64),
-            double_array_value=np.zeros(0, np.float64), string_array_value=[])
+        fields: Dict[str, Any] = {
+            'type': 0, 'bool_value': False, 'integer_value': 0, 'double_value': 0.0,
+            'string_value': '', 'byte_array_value': np.zeros(0, np.uint8),
+            'bool_array_value': np.zeros(0, bool), 'integer_array_value': np.zeros(0, np.int64),
+            'double_array_value': np.zeros(0, np.float64), 'string_array_value': []}
         if isinstance(v, (list, tuple, np.ndarray)):
             items = list(v)
             if all(isinstance(i, str) for i in items) and items:
