@@ -9,10 +9,12 @@ per command, the same arithmetic as :func:`ebac_ros.core.simulate_sampled`) and 
 * publishes ``/clock`` in lockstep mode, ``/diagnostics`` at about 1 Hz,
 * serves ``~/reset`` (``std_srvs/Trigger``): back to the initial state and t = 0.
 
-``clock_mode: lockstep``: sample k is published at sim time k * period_s (``/clock`` first,
-then the joint state), then the node waits for the command and advances one sample; so a
-lockstep run is exactly ``simulate_sampled``. A command missing after ``lockstep_timeout_s`` of
-wall time is counted as missed and the last command is held.
+``clock_mode: lockstep``: sample k is published at sim time k * period_s (the joint state
+first, then ``/clock``: the controller can start on the sample one DDS delivery earlier; a node
+clock following ``/clock`` reaches the sample time just after the sample), then the node
+waits for the command and advances one sample; so a lockstep run is exactly
+``simulate_sampled``. A command missing after ``lockstep_timeout_s`` of wall time is counted as
+missed and the last command is held.
 
 ``clock_mode: realtime``: a wall-clock timer at ``period_s``; stamps are the node clock's time;
 the last command is held, and the drive input goes to 0 once it is older than
@@ -220,12 +222,13 @@ class JointSim(TableParameters, Node):
         self.get_logger().info('reset to the initial state at t = 0')
 
     def _publish_sample(self, stamp_ns: int) -> None:
-        if self._clock_pub is not None:
-            conv.set_stamp(self._clock_msg.clock, stamp_ns)
-            self._clock_pub.publish(self._clock_msg)
+        # The joint state first: it starts the controller's work, which /clock does not.
         tau = self._sim.drive_output(self._command)
         self._state_pub.publish(
             conv.arrays_to_joint_state(stamp_ns, self._sim.x, tau, self._state_msg))
+        if self._clock_pub is not None:
+            conv.set_stamp(self._clock_msg.clock, stamp_ns)
+            self._clock_pub.publish(self._clock_msg)
         self._samples += 1
 
     def run(self) -> None:
