@@ -32,6 +32,15 @@ import time
 from typing import Any, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from ebac_ros.core import (analyze_poles, EbacParams, evaluate, LoopModel, NoRealSolutionError,
+                           PoleReport)
+from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import spin
+from ebac_ros.nodes.params import check_parameters, declare_from_table, read_all, TableParameters
+from ebac_ros.nodes.qos import DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS, PARAMETER_EVENTS_QOS
+from ebac_ros.preset import build_controller, build_model, defaults, PARAMETERS
+from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -40,20 +49,8 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
-from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
-
-from ebac_ros.core import (EbacParams, LoopModel, NoRealSolutionError, PoleReport,
-                           analyze_poles, evaluate)
-from ebac_ros.core.errors import EbacError
-from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.executor import spin
-from ebac_ros.nodes.params import (TableParameters, check_parameters, declare_from_table,
-                                   read_all)
-from ebac_ros.nodes.qos import (DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
-                                PARAMETER_EVENTS_QOS)
-from ebac_ros.preset import PARAMETERS, build_controller, build_model, defaults
 
 NODE_NAME = 'dpm_monitor'
 TABLE = PARAMETERS[NODE_NAME]
@@ -165,7 +162,7 @@ class DpmMonitor(TableParameters, Node):
                 self._set_model(self._own_model, 'own parameters')
                 self.get_logger().warning(
                     f'{self._model_node} did not answer within {MODEL_FETCH_TIMEOUT_S:g} s: '
-                    'using this node\'s own plant.*/drive.* parameters')
+                    'using the own plant.*/drive.* parameters of this node')
         if self._model is not None and self._gains_future is not None:
             self._fetch_timer.cancel()
 

@@ -26,23 +26,22 @@ import time
 from typing import Any, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from ebac_ros.core import EbacParams, evaluate, NoRealSolutionError, StepProfile
+from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import spin
+from ebac_ros.nodes.params import (check_parameters, declare_from_table, merged_values, read_all,
+                                   TableParameters)
+from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
+from ebac_ros.preset import build_controller, build_profile, PARAMETERS
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
-
-from ebac_ros.core import EbacParams, NoRealSolutionError, StepProfile, evaluate
-from ebac_ros.core.errors import EbacError
-from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.executor import spin
-from ebac_ros.nodes.params import (TableParameters, check_parameters, declare_from_table,
-                                   merged_values, read_all)
-from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
-from ebac_ros.preset import PARAMETERS, build_controller, build_profile
 
 NODE_NAME = 'ebac_controller'
 STATE_TOPIC = '/joint_states'

@@ -18,11 +18,10 @@ node's ``main`` catches.
 import os
 from typing import Callable, Optional
 
+from ebac_ros.core.errors import EbacValueError
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
-
-from ebac_ros.core.errors import EbacValueError
 
 EXECUTOR_ENV = 'EBAC_ROS_EXECUTOR'
 EXECUTORS = ('events', 'single')

@@ -37,26 +37,24 @@ import time
 from typing import Any, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from ebac_ros.core import JointSimulator
+from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.executor import make_executor, spin
+from ebac_ros.nodes.params import check_parameters, declare_from_table, read_all, TableParameters
+from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
+from ebac_ros.preset import build_model, PARAMETERS, ParamSpec
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-
-from ebac_ros.core import JointSimulator
-from ebac_ros.core.errors import EbacError
-from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.executor import make_executor, spin
-from ebac_ros.nodes.params import (TableParameters, check_parameters, declare_from_table,
-                                   read_all)
-from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
-from ebac_ros.preset import PARAMETERS, ParamSpec, build_model
 
 NODE_NAME = 'joint_sim'
 STATE_TOPIC = '/joint_states'
