@@ -220,15 +220,16 @@ def simulate_reference(model: LoopModel, params: EbacParams, t_end_s: float = 1.
             continue
         r_piece = profile.value(lo)
         mask = (grid >= lo) & ((grid < hi) | (hi == bounds[-1]))
-        sol = solve_ivp(rhs, (lo, hi), w0, method='Radau', t_eval=grid[mask], rtol=rtol,
+        # hi is always evaluated: it is where the next piece starts
+        t_eval = np.union1d(grid[mask], [hi])
+        sol = solve_ivp(rhs, (lo, hi), w0, method='Radau', t_eval=t_eval, rtol=rtol,
                         atol=atol, args=(r_piece,))
         if not sol.success:
             raise EbacValueError('simulate_reference', sol.message)
-        t_parts.append(sol.t)
-        w_parts.append(sol.y.T)
-        end = solve_ivp(rhs, (lo, hi), w0, method='Radau', t_eval=[hi], rtol=rtol, atol=atol,
-                        args=(r_piece,)) if len(sol.t) == 0 or sol.t[-1] != hi else sol
-        w0 = end.y[:, -1]
+        keep = np.isin(sol.t, grid[mask])
+        t_parts.append(sol.t[keep])
+        w_parts.append(sol.y.T[keep])
+        w0 = sol.y[:, -1]
     t = np.concatenate(t_parts)
     w = np.concatenate(w_parts)
     x3 = w @ c3
