@@ -187,7 +187,7 @@ def lockstep(samples, executor_kind, timeout_s=120.0):
             procs.append(start(node_cmd(name, 'use_sim_time:=true'), env,
                                stderr=subprocess.DEVNULL))
         sim = start(node_cmd('joint_sim', 'use_sim_time:=true', 'clock_mode:=lockstep',
-                             f'duration_s:={duration_s}', 'wait_for_subscribers:=2'),
+                             f'duration_s:={duration_s}', 'wait_for_subscribers:=1'),
                     env, stderr=subprocess.PIPE, text=True)
         procs.append(sim)
         _, err = sim.communicate(timeout=timeout_s)
@@ -236,7 +236,7 @@ def realtime(seconds, executor_kind, timeout_s=60.0):
             executor.spin_once(timeout_sec=0.05)
         procs['joint_sim'] = sim = start(
             node_cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={seconds}',
-                     'wait_for_subscribers:=2'),
+                     'wait_for_subscribers:=1'),
             env, stderr=subprocess.PIPE, text=True)
         cpu = {name: psutil.Process(p.pid) for name, p in procs.items()}
         # joint_sim waits for the controller and the monitor; measure CPU from the first sample.

@@ -128,7 +128,7 @@ def test_nodes_start_from_the_colcon_install_and_talk(colcon_install, env):
                 install_env))
         listener.wait_connected(procs)
         sim = procutil.start_process(node_cmd(
-            'joint_sim', 'duration_s:=0.2', 'wait_for_subscribers:=3', 'start_delay_s:=0.5',
+            'joint_sim', 'duration_s:=0.2', 'wait_for_subscribers:=2', 'start_delay_s:=0.5',
             executable=exe['joint_sim'], params_file=params_file), install_env)
         procs.append(sim)
         assert listener.spin_until(lambda: sim.poll() is not None, 90.0), 'joint_sim runs on'
@@ -157,7 +157,7 @@ def test_lockstep_run_equals_simulate_sampled(env):
             procs.append(procutil.start_process(node_cmd(name, 'use_sim_time:=true'), env))
         listener.wait_connected(procs)
         sim = procutil.start_process(node_cmd(
-            'joint_sim', 'use_sim_time:=true', 'duration_s:=1.0', 'wait_for_subscribers:=3',
+            'joint_sim', 'use_sim_time:=true', 'duration_s:=1.0', 'wait_for_subscribers:=2',
             'start_delay_s:=0.5'), env)
         procs.append(sim)
         assert listener.spin_until(lambda: sim.poll() is not None, 120.0)
@@ -200,7 +200,7 @@ def test_a_gain_change_takes_effect_within_one_sample_and_bad_values_are_refused
             procs.append(procutil.start_process(node_cmd(name, 'use_sim_time:=true'), env))
         listener.wait_connected(procs)
         procs.append(procutil.start_process(node_cmd(
-            'joint_sim', 'use_sim_time:=true', 'duration_s:=600.0', 'wait_for_subscribers:=3',
+            'joint_sim', 'use_sim_time:=true', 'duration_s:=600.0', 'wait_for_subscribers:=2',
             'start_delay_s:=0.5'), env))
         assert listener.spin_until(lambda: len(states_raw) >= 300, 60.0, procs)
         client = AsyncParameterClient(listener.node, 'ebac_controller')

@@ -70,7 +70,7 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch):
         assert state_sub.get_publisher_count() >= 1, 'no controller'
         sim = procutil.start_process(
             _cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={DURATION_S}',
-                 'wait_for_subscribers:=3', 'start_delay_s:=0.5'),
+                 'wait_for_subscribers:=2', 'start_delay_s:=0.5'),
             env, stderr=subprocess.PIPE, text=True)
         procs.append(sim)
         end = time.monotonic() + 60.0

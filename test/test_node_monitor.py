@@ -53,8 +53,8 @@ class Harness:
         self.executor = make_executor(context)
         for node in self.nodes:
             self.executor.add_node(node)
-        assert self.spin_until(lambda: self.joint_pub.get_subscription_count() >= 1
-                               and self.state_pub.get_subscription_count() >= 1
+        # The monitor follows the controller state alone (x3 = y / K_p), not /joint_states.
+        assert self.spin_until(lambda: self.state_pub.get_subscription_count() >= 1
                                and self.probe.count_publishers('/dpm_monitor/poles') >= 1)
         self.spin_for(0.3)
 

@@ -10,11 +10,15 @@ For a sample it freezes psi(x3) and the controller's gains K_p(e), K_v(e) and ca
 * ``/diagnostics``: OK, WARN (stability margin below ``warn_margin_rad_s``), ERROR (a pole in
   the right half plane).
 
-Inputs: x3 from ``/joint_states`` and k_p, k_v from ``/ebac_controller/state``, paired by stamp.
-Both are taken raw: only the stamp is read from each message, and only the samples that are
-published are deserialized, so following a 1 kHz loop costs little. Publishing is decimated by
-sample stamp: the first sample, then each sample with stamp >= last published + ``period_s``
-(0: every sample); at 1 kHz with 0.01 s that is t = 0, 0.01, 0.02, ... exactly.
+Input: ``/ebac_controller/state`` alone, taken raw: only its stamp is read, and only the samples
+that are published are deserialized, so following a 1 kHz loop costs little. The link angle is
+recovered from the record, x3 = y / K_p(e) (eq. (7): y = K_p(e) x3); over the paper run that x3
+agrees with the joint state's to a few 1e-15 relative, and the poles are bit-identical. Only a
+sample with K_p(e) = 0 (x3 not recoverable) needs ``/joint_states``: the monitor then subscribes
+to it (once, from then on) and pairs such samples with the joint state of the same stamp.
+Publishing is decimated by sample stamp: the first sample, then each sample with stamp >= last
+published + ``period_s`` (0: every sample); at 1 kHz with 0.01 s that is t = 0, 0.01, 0.02, ...
+exactly.
 
 The model comes from the ``model_node``'s ``plant.*`` and ``drive.*`` parameters (fetched at
 start, again whenever that node's parameters change, e.g. when it restarts), or from this
@@ -122,7 +126,7 @@ class DpmMonitor(TableParameters, Node):
         self._last_joint_raw: Optional[bytes] = None
         self._last_state_raw: Optional[bytes] = None
         self._unpaired: Dict[int, bytes] = {}
-        self._pending: List[Tuple[int, bytes, bytes]] = []
+        self._pending: List[Tuple[int, bytes, Optional[bytes]]] = []
         self._last_published_ns: Optional[int] = None
         self._published = 0
         self._level = DiagnosticStatus.OK
@@ -132,8 +136,8 @@ class DpmMonitor(TableParameters, Node):
         self._events_sub = self.create_subscription(
             ParameterEvent, '/parameter_events', self._on_parameter_event,
             PARAMETER_EVENTS_QOS)
-        self._joint_state_sub = self.create_subscription(
-            JointState, '/joint_states', self._on_joint_state_raw, DATA_QOS, raw=True)
+        # /joint_states only once a sample needs it (K_p(e) = 0): one receive less per sample.
+        self._joint_state_sub: Optional[Any] = None
         self._controller_state_sub = self.create_subscription(
             JointState, f'{self._controller_node}/state', self._on_controller_state_raw,
             DATA_QOS, raw=True)
@@ -246,6 +250,13 @@ class DpmMonitor(TableParameters, Node):
         if state_raw is not None:
             self._analyze(stamp_ns, state_raw, data)
 
+    def _follow_joint_states(self) -> None:
+        if self._joint_state_sub is None:
+            self.get_logger().info('K_p(e) = 0: x3 is not recoverable from the controller '
+                                   'state; following /joint_states from now on')
+            self._joint_state_sub = self.create_subscription(
+                JointState, '/joint_states', self._on_joint_state_raw, DATA_QOS, raw=True)
+
     def _on_controller_state_raw(self, data: bytes) -> None:
         try:
             stamp_ns = conv.cdr_stamp_ns(data)
@@ -256,6 +267,11 @@ class DpmMonitor(TableParameters, Node):
         if not (last is None or stamp_ns < last or stamp_ns >= last + self._period_ns):
             return
         self._last_published_ns = stamp_ns
+        self._analyze(stamp_ns, data, None)
+
+    def _pair(self, stamp_ns: int, data: bytes) -> None:
+        """Analyze a sample with K_p(e) = 0 with its joint state, now or when it arrives."""
+        self._follow_joint_states()
         joint_raw = self._joint_raw.get(stamp_ns)
         if joint_raw is None:
             # The joint state of this sample has not arrived yet (two publishers, no order).
@@ -265,41 +281,54 @@ class DpmMonitor(TableParameters, Node):
             return
         self._analyze(stamp_ns, data, joint_raw)
 
-    def _analyze(self, stamp_ns: int, state_raw: bytes, joint_raw: bytes) -> None:
+    def _analyze(self, stamp_ns: int, state_raw: bytes, joint_raw: Optional[bytes]) -> None:
         if self._model is None:
             self._pending.append((stamp_ns, state_raw, joint_raw))
             del self._pending[:-PENDING_LIMIT]
             return
         try:
             state = conv.state_msg_to_control_output(deserialize_message(state_raw, JointState))
-            sample = conv.joint_state_to_arrays(deserialize_message(joint_raw, JointState),
-                                                (conv.LINK_JOINT,))
+            x3 = self._x3_of(state, joint_raw)
         except conv.MessageError as err:
             self._problem(DiagnosticStatus.WARN, f'skipped the sample at {stamp_ns}: {err}')
             return
-        self._publish_report(stamp_ns, float(state.k_p), float(state.k_v),
-                             float(sample.position[0]))
+        if x3 is None:
+            self._pair(stamp_ns, state_raw)
+            return
+        self._publish_report(stamp_ns, float(state.k_p), float(state.k_v), x3)
+
+    @staticmethod
+    def _x3_of(state: Any, joint_raw: Optional[bytes]) -> Optional[float]:
+        """Return x3 of a sample: y / K_p(e) (eq. (7)), else from its joint state, else None."""
+        k_p = float(state.k_p)
+        if k_p != 0.0:
+            x3 = float(state.y) / k_p
+            if math.isfinite(x3):
+                return x3
+        if joint_raw is None:
+            return None
+        sample = conv.joint_state_to_arrays(deserialize_message(joint_raw, JointState),
+                                            (conv.LINK_JOINT,))
+        return float(sample.position[0])
 
     def _recompute_last(self) -> None:
         """Re-evaluate the last sample with the controller's new gain parameters."""
         if self._model is None or self._last_state_raw is None:
             return
         stamp_ns = conv.cdr_stamp_ns(self._last_state_raw)
-        joint_raw = self._joint_raw.get(stamp_ns, self._last_joint_raw)
-        if joint_raw is None:
-            return
         try:
             state = conv.state_msg_to_control_output(
                 deserialize_message(self._last_state_raw, JointState))
-            sample = conv.joint_state_to_arrays(deserialize_message(joint_raw, JointState),
-                                                (conv.LINK_JOINT,))
+            x3 = self._x3_of(state, self._joint_raw.get(stamp_ns, self._last_joint_raw))
         except conv.MessageError:
             return
-        x3, x4 = float(sample.position[0]), float(sample.velocity[0])
+        if x3 is None:
+            return
+        # K_p(e) and K_v(e) depend on r and x3 only (x4 enters u and v, not used here).
         try:
-            out = evaluate(self._gains, float(state.r), x3, x4)
+            out = evaluate(self._gains, float(state.r), x3, 0.0)
         except NoRealSolutionError:
-            out = evaluate(self._gains.with_changes(law='fixed'), float(state.r), x3, x4)
+            out = evaluate(self._gains.with_changes(law='fixed'), float(state.r), x3, 0.0)
         self._publish_report(stamp_ns, float(out.k_p), float(out.k_v), x3)
 
     def _publish_report(self, stamp_ns: int, k_p: float, k_v: float, x3: float) -> None:

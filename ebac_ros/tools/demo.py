@@ -316,7 +316,9 @@ def run_demo(args: argparse.Namespace) -> int:
     _log(f'preset {args.preset} ({params_file}), ROS_DOMAIN_ID {domain_id}, node logs in '
          f'{log_dir}')
 
-    subscribers = ['ebac_controller', 'dpm_monitor'] + (['mcap_recorder'] if record else [])
+    # Subscribers of /joint_states joint_sim waits for: the controller, the recorder and this
+    # collector (the monitor follows the controller state alone).
+    subscribers = ['ebac_controller'] + (['mcap_recorder'] if record else [])
     delay_s = START_DELAY_RECORDING_S if record else START_DELAY_S
     specs = [(name, []) for name in ('ebac_controller', 'dpm_monitor')]
     if record:
