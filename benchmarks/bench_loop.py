@@ -31,7 +31,6 @@ import json
 import os
 from pathlib import Path
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -55,26 +54,9 @@ def start(cmd, env, **kwargs):
 
 
 def stop(proc, timeout_s=5.0):
-    """Stop ``proc`` by pid: SIGINT, SIGTERM, then SIGKILL to its process group."""
-    if proc is None:
-        return None
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if proc.poll() is not None:
-            break
-        try:
-            proc.send_signal(sig)
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            continue
-        except ProcessLookupError:
-            break
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        proc.wait(timeout=timeout_s)
-    return proc.returncode
+    """Stop ``proc`` by pid (the demo's SIGINT, SIGTERM, SIGKILL sequence); None is a no-op."""
+    from ebac_ros.tools.demo import stop_process
+    return None if proc is None else stop_process(proc, timeout_s)
 
 
 def ros_env(executor=None):
