@@ -40,7 +40,8 @@ RESULT_KEYS = ('mode', 'preset', 'rise_time_s', 'settling_time_s', 'overshoot_pc
 NODES = ('joint_sim', 'ebac_controller', 'dpm_monitor')
 
 
-def _rosbags_joint_state(msg):
+def rosbags_joint_state(msg):
+    """Return the rosbags (Jazzy typestore) twin of an rclpy JointState."""
     ts = TYPESTORE.types
     return ts['sensor_msgs/msg/JointState'](
         header=ts['std_msgs/msg/Header'](
@@ -57,7 +58,7 @@ def cdr(msg, trim=True):
     raw = serialize_message(msg)
     if not trim:
         return raw
-    length = len(TYPESTORE.serialize_cdr(_rosbags_joint_state(msg),
+    length = len(TYPESTORE.serialize_cdr(rosbags_joint_state(msg),
                                          'sensor_msgs/msg/JointState'))
     assert len(raw) >= length
     return raw[:length]

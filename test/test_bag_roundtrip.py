@@ -17,6 +17,7 @@ import textwrap
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
+from analyze_helpers import rosbags_joint_state  # noqa: E402
 from ebac_ros.bag import reader, schemas  # noqa: E402
 from ebac_ros.bag.writer import BagWriter, default_bag_path, qos_profiles_yaml  # noqa: E402
 from ebac_ros.core.errors import EbacValueError  # noqa: E402
@@ -49,18 +50,6 @@ def joint_state(i, names, k_pos, k_vel, k_eff, frame_id=''):
     msg.velocity = [-1.5 * i - j for j in range(k_vel)]
     msg.effort = [1e-3 * i * (j + 1) for j in range(k_eff)]
     return msg
-
-
-def rosbags_joint_state(msg):
-    ts = TYPESTORE.types
-    return ts['sensor_msgs/msg/JointState'](
-        header=ts['std_msgs/msg/Header'](
-            stamp=ts['builtin_interfaces/msg/Time'](
-                sec=msg.header.stamp.sec, nanosec=msg.header.stamp.nanosec),
-            frame_id=msg.header.frame_id),
-        name=list(msg.name), position=np.array(msg.position, dtype=np.float64),
-        velocity=np.array(msg.velocity, dtype=np.float64),
-        effort=np.array(msg.effort, dtype=np.float64))
 
 
 def rosbags_equivalent(msg):

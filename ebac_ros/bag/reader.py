@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import mmap
 from pathlib import Path
 import struct
-from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 import zlib
 
 from ebac_ros.core.errors import EbacValueError
@@ -312,7 +312,7 @@ def read_parameter_snapshots(path: PathLike) -> Dict[str, Tuple[int, Dict[str, A
     snapshot (0 when unknown). Records whose YAML does not parse to a mapping are skipped;
     a later record of the same node replaces an earlier one.
     """
-    import yaml
+    import yaml  # type: ignore[import-untyped]
     out: Dict[str, Tuple[int, Dict[str, Any]]] = {}
     for entry in read_metadata(path, PARAMETERS_METADATA):
         try:
@@ -504,8 +504,14 @@ class _Layout:
         self.end = end
 
 
-def _parse_joint_state(data: bytes) -> Tuple[int, Tuple[str, ...], List[np.ndarray], _Layout]:
-    """Parse one JointState CDR message with struct (either endianness)."""
+def _cdr_cursor(data: bytes) -> Tuple[str, int, List[int], Callable[[int], Tuple[int, int]]]:
+    """
+    Return (endian, base, key, read_u32) for parsing one CDR message.
+
+    ``read_u32(pos)`` reads an aligned uint32 at ``pos`` (relative to the byte after the 4-byte
+    encapsulation header, ``base``) and records its bytes in ``key``, the list of byte offsets
+    that fix the message's layout.
+    """
     if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
         raise EbacValueError('data', 'not a CDR message (bad encapsulation header)')
     endian = '<' if data[1] == 1 else '>'
@@ -519,6 +525,12 @@ def _parse_joint_state(data: bytes) -> Tuple[int, Tuple[str, ...], List[np.ndarr
         key.extend(range(base + pos, base + pos + 4))
         return value, pos + 4
 
+    return endian, base, key, read_u32
+
+
+def _parse_joint_state(data: bytes) -> Tuple[int, Tuple[str, ...], List[np.ndarray], _Layout]:
+    """Parse one JointState CDR message with struct (either endianness)."""
+    endian, base, key, read_u32 = _cdr_cursor(data)
     try:
         sec, nanosec = struct.unpack_from(endian + 'iI', data, base)
         pos = 8
@@ -664,19 +676,7 @@ def _decode_group(messages: Sequence[bytes], indices: List[int], layout: _Layout
 
 
 def _parse_float64_multiarray(data: bytes) -> Tuple[np.ndarray, List[int], int]:
-    if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
-        raise EbacValueError('data', 'not a CDR message (bad encapsulation header)')
-    endian = '<' if data[1] == 1 else '>'
-    u32 = struct.Struct(endian + 'I')
-    base = 4
-    key: List[int] = []
-
-    def read_u32(pos: int) -> Tuple[int, int]:
-        pos = _align(pos, 4)
-        (value,) = u32.unpack_from(data, base + pos)
-        key.extend(range(base + pos, base + pos + 4))
-        return value, pos + 4
-
+    endian, base, key, read_u32 = _cdr_cursor(data)
     try:
         dims, pos = read_u32(0)               # layout.dim[]
         for _ in range(dims):
