@@ -2,7 +2,8 @@
 
 import math
 
-from ebac_ros.core import EbacParams, evaluate, kp_law, NoRealSolutionError, solve_error
+from ebac_ros.core import (EbacParams, evaluate, kp_law, link_angle_from_output,
+                           NoRealSolutionError, solve_error)
 import numpy as np
 import pytest
 
@@ -76,3 +77,9 @@ def test_with_changes_validates_and_leaves_the_original():
         p.with_changes(k_pf=-5.0)
     assert p.k_pf == 70.0
     assert p.with_changes(k_pf=80.0).k_pf == 80.0
+
+
+def test_link_angle_from_output_inverts_eq7():
+    out = evaluate(EbacParams(), 1.0, 0.004, 0.05)
+    assert link_angle_from_output(out.y, out.k_p) == pytest.approx(0.004, rel=1e-13)
+    assert math.isnan(link_angle_from_output(0.3, 0.0))

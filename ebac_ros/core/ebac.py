@@ -221,3 +221,16 @@ def evaluate(params: EbacParams, r: ArrayLike, x3: ArrayLike, x4: ArrayLike) -> 
 def validate_reference(r: float) -> float:
     """Return a finite reference or raise EbacValueError naming ``reference``."""
     return require_finite('reference', r)
+
+
+def link_angle_from_output(y: float, k_p: float) -> float:
+    """
+    Return the feedback state x3 = y / K_p(e), or NaN when K_p(e) = 0.
+
+    Notes
+    -----
+    Eq. (7), y = K_p(e) x3, inverted: a controller record (y, K_p) carries the link angle, so a
+    consumer of the record needs no joint state.
+
+    """
+    return float(y) / float(k_p) if k_p != 0.0 else math.nan

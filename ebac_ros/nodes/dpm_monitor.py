@@ -36,8 +36,8 @@ import time
 from typing import Any, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from ebac_ros.core import (analyze_poles, EbacParams, evaluate, LoopModel, NoRealSolutionError,
-                           PoleReport)
+from ebac_ros.core import (analyze_poles, EbacParams, evaluate, link_angle_from_output,
+                           LoopModel, NoRealSolutionError, PoleReport)
 from ebac_ros.core.errors import EbacError
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.executor import spin
@@ -300,11 +300,9 @@ class DpmMonitor(TableParameters, Node):
     @staticmethod
     def _x3_of(state: Any, joint_raw: Optional[bytes]) -> Optional[float]:
         """Return x3 of a sample: y / K_p(e) (eq. (7)), else from its joint state, else None."""
-        k_p = float(state.k_p)
-        if k_p != 0.0:
-            x3 = float(state.y) / k_p
-            if math.isfinite(x3):
-                return x3
+        x3 = link_angle_from_output(state.y, state.k_p)
+        if math.isfinite(x3):
+            return x3
         if joint_raw is None:
             return None
         sample = conv.joint_state_to_arrays(deserialize_message(joint_raw, JointState),
