@@ -2,8 +2,8 @@
 
 import math
 
-from ebac_ros.core import (EbacParams, evaluate, kp_law, link_angle_from_output,
-                           NoRealSolutionError, solve_error)
+from ebac_ros.core import (EbacParams, evaluate, evaluate_sample, kp_law,
+                           link_angle_from_output, NoRealSolutionError, solve_error)
 import numpy as np
 import pytest
 
@@ -83,3 +83,31 @@ def test_link_angle_from_output_inverts_eq7():
     out = evaluate(EbacParams(), 1.0, 0.004, 0.05)
     assert link_angle_from_output(out.y, out.k_p) == pytest.approx(0.004, rel=1e-13)
     assert math.isnan(link_angle_from_output(0.3, 0.0))
+
+
+def test_evaluate_sample_equals_evaluate_for_every_law():
+    """The nodes' float path gives the same floats as the array path (same arithmetic)."""
+    rng = np.random.default_rng(7)
+    checked = refused = 0
+    for kp_name in ('quadratic', 'abs', 'tanh', 'cosh', 'constant'):
+        for kv_name in ('exp', 'inverse_abs', 'inverse_quadratic', 'sech', 'tanh', 'constant'):
+            for law in ('ebac', 'fixed'):
+                params = EbacParams(alpha=rng.uniform(0, 5), beta=rng.uniform(0, 5),
+                                    k_pf=rng.uniform(1, 200), k_vf=rng.uniform(0, 10),
+                                    kp_law=kp_name, kv_law=kv_name, law=law,
+                                    effort_limit=float(rng.choice([np.inf, 2.0])))
+                for r, x3, x4 in rng.uniform([-2, -0.05, -5], [2, 0.05, 5], size=(40, 3)):
+                    try:
+                        ref = evaluate(params, r, x3, x4)
+                    except NoRealSolutionError:
+                        with pytest.raises(NoRealSolutionError):
+                            evaluate_sample(params, r, x3, x4)
+                        refused += 1
+                        continue
+                    out = evaluate_sample(params, r, x3, x4)
+                    for name in ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y'):
+                        assert isinstance(getattr(out, name), float)
+                        assert getattr(out, name) == float(getattr(ref, name)), (
+                            kp_name, kv_name, law, name)
+                    checked += 1
+    assert checked > 1500 and refused > 10   # both outcomes exercised

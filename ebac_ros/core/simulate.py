@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import math
 from typing import Dict, Optional, Sequence, Tuple
 
-from ebac_ros.core.ebac import EbacParams, evaluate, solve_error
+from ebac_ros.core.ebac import EbacParams, evaluate, evaluate_sample, solve_error
 from ebac_ros.core.errors import EbacValueError, require_choice, require_finite, require_positive
 from ebac_ros.core.loop import LoopModel
 from ebac_ros.core.metrics import batch_step_metrics
@@ -182,9 +182,9 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
     for k in range(n):
         t[k] = sim.t_s
         x[k] = sim.x
-        out = evaluate(params, profile.value(t[k]), sim.x[2], sim.x[3])
+        out = evaluate_sample(params, profile.value(t[k]), sim.x[2], sim.x[3])
         for name in cols:
-            cols[name][k] = float(getattr(out, name))
+            cols[name][k] = getattr(out, name)
         sim.step(float(out.v))
     return Run(t=t, x=x, **cols)
 

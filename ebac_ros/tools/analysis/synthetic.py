@@ -2,7 +2,7 @@
 Synthetic bags of the sampled loop, for tests and benchmarks (no rclpy needed).
 
 :func:`sampled_run` is the sampled loop of :func:`ebac_ros.core.simulate_sampled` (the same
-:class:`~ebac_ros.core.JointSimulator` and :func:`~ebac_ros.core.evaluate` calls) with a
+:class:`~ebac_ros.core.JointSimulator` and :func:`~ebac_ros.core.evaluate_sample` calls) with a
 reference schedule and the controller node's fallback to fixed gains where the E-BAC's error
 equation has no real root (a step down). :class:`RunBagWriter` writes such a run as the nodes
 publish it: joint states, controller states, commands, the monitor's poles and dominant pair
@@ -17,7 +17,7 @@ import struct
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ebac_ros.bag import BagWriter
-from ebac_ros.core import (analyze_poles, EbacParams, evaluate, JointSimulator, LoopModel,
+from ebac_ros.core import (analyze_poles, EbacParams, evaluate_sample, JointSimulator, LoopModel,
                            NoRealSolutionError, Run)
 from ebac_ros.tools.analysis.decode import DOMINANT_NAMES, JOINT_NAMES, STATE_NAMES
 import numpy as np
@@ -58,9 +58,9 @@ def sampled_run(model: LoopModel, params: EbacParams, t_end_s: float, dt_s: floa
             if t[k] >= time_s - 1e-12:
                 r = value
         try:
-            out = evaluate(params, r, sim.x[2], sim.x[3])
+            out = evaluate_sample(params, r, sim.x[2], sim.x[3])
         except NoRealSolutionError:
-            out = evaluate(fallback, r, sim.x[2], sim.x[3])
+            out = evaluate_sample(fallback, r, sim.x[2], sim.x[3])
         for name in cols:
             cols[name][k] = float(getattr(out, name))
         sim.step(float(out.v))
