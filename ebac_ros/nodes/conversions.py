@@ -16,20 +16,28 @@ Layouts (team contract, topic table):
 Incoming messages are validated here; anything malformed raises :class:`MessageError`, which
 the nodes catch at the ROS boundary (log, diagnostic, safe output) so that a bad message never
 stops a node.
+
+The loop's hot path (joint state -> controller -> command -> joint_sim, and the controller's
+state record) moves serialized bytes: :data:`JOINT_STATE_LAYOUT`, :data:`STATE_LAYOUT` and
+:func:`command_bytes` write them, :class:`FeedbackReader` and :class:`CommandReader` read them
+(see :mod:`ebac_ros.cdr` for why and how). A reader's fast path is taken only for a layout it
+learnt from a message that rclpy deserialized and the message-object function here validated;
+any other message takes that exact path, so both paths accept and refuse the same messages.
 """
 
 from dataclasses import dataclass
 import math
-import struct
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
+from ebac_ros import cdr
 from ebac_ros.core import ControlOutput, DominantPair, PoleReport
 from ebac_ros.core.errors import EbacError
 from ebac_ros.core.poles import dominant_pair_of
 from geometry_msgs.msg import Point
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray
@@ -75,19 +83,29 @@ def clock_msg(stamp_ns: int) -> Clock:
     return Clock(clock=ns_to_stamp(stamp_ns))
 
 
+def clock_bytes(stamp_ns: int) -> bytes:
+    """Return :func:`clock_msg`'s message serialized (a Time is the whole message)."""
+    return cdr.pack_time(stamp_ns)
+
+
 def cdr_stamp_ns(data: bytes) -> int:
     """
     Return the header stamp of a serialized message whose first field is a std_msgs/Header.
 
-    Reads the 4-byte CDR encapsulation (byte 1: 1 little-endian, 0 big-endian) and then the
-    header's ``int32 sec, uint32 nanosec``, so a raw subscription can decide by stamp whether a
-    message is worth deserializing.
+    So a raw subscription can decide by stamp whether a message is worth deserializing
+    (:func:`ebac_ros.cdr.stamp_ns_of`). Raises :class:`MessageError` for a too short message.
     """
-    if len(data) < 12:
-        raise MessageError(f'serialized message too short for a header ({len(data)} bytes)')
-    fmt = '<iI' if data[1] & 1 else '>iI'
-    sec, nanosec = struct.unpack_from(fmt, data, 4)
-    return sec * NS_PER_S + nanosec
+    try:
+        return cdr.stamp_ns_of(data)
+    except ValueError as err:
+        raise MessageError(str(err)) from None
+
+
+def _deserialize(data: bytes, msg_type: type, what: str) -> Any:
+    try:
+        return deserialize_message(data, msg_type)
+    except RuntimeError as err:
+        raise MessageError(f'not a {what} ({len(data)} bytes): {err}') from None
 
 
 # -- joint states -------------------------------------------------------------------------------
@@ -199,6 +217,55 @@ def arrays_to_joint_state(stamp_ns: int, x: ArrayLike, tau: float,
     return msg
 
 
+#: The ``/joint_states`` layout joint_sim writes (names motor_joint, link_joint; 2 + 2 + 2).
+JOINT_STATE_LAYOUT = cdr.JointStateLayout(JOINT_NAMES, 2, 2, 2)
+
+
+def joint_state_bytes(stamp_ns: int, x: Sequence[float], tau: float) -> bytes:
+    """Return :func:`arrays_to_joint_state`'s message serialized (plant state x, drive tau)."""
+    x1, x2, x3, x4 = (float(v) for v in x[:4])
+    return JOINT_STATE_LAYOUT.pack(stamp_ns, (x1, x3), (x2, x4), (float(tau), 0.0))
+
+
+class FeedbackReader:
+    """
+    :func:`feedback_of` for serialized joint states: (stamp_ns, position, velocity) of a joint.
+
+    A message of a learnt layout is read with two ``struct`` calls; any other is deserialized
+    and validated by :func:`feedback_of`, and its layout learnt once it passed.
+    """
+
+    def __init__(self, joint: str) -> None:
+        self.joint = joint
+        self._layouts: cdr.LayoutCache[cdr.JointStateLayout] = cdr.LayoutCache()
+
+    def read(self, data: bytes) -> Tuple[int, float, float]:
+        """Return (stamp_ns, position, velocity); raises :class:`MessageError` as feedback_of."""
+        layout = self._layouts.find(data)
+        if layout is None:
+            return self._read_exact(data)
+        stamp_ns, position, velocity, _ = layout.unpack(data)  # type: ignore[misc]
+        i = layout.names.index(self.joint)   # present: the layout was learnt with it
+        p, v = position[i], velocity[i]
+        if not (math.isfinite(p) and math.isfinite(v)):
+            raise MessageError(f'joint {self.joint!r} has a non-finite position or velocity '
+                               f'({p}, {v})')
+        return stamp_ns, p, v
+
+    def _read_exact(self, data: bytes) -> Tuple[int, float, float]:
+        msg = _deserialize(data, JointState, 'sensor_msgs/JointState')
+        result = feedback_of(msg, self.joint)
+        layout = cdr.JointStateLayout(list(msg.name), len(msg.position), len(msg.velocity),
+                                      len(msg.effort), msg.header.frame_id,
+                                      '<' if data[1] & 1 else '>')
+        i = list(msg.name).index(self.joint)
+        unpacked = layout.unpack(data)
+        # Learn the layout only when it reads this very message back exactly.
+        if unpacked is not None and (unpacked[0], unpacked[1][i], unpacked[2][i]) == result:
+            self._layouts.learn(layout)
+        return result
+
+
 # -- controller state ---------------------------------------------------------------------------
 
 def control_output_to_state_msg(out: ControlOutput, stamp_ns: int,
@@ -214,6 +281,15 @@ def control_output_to_state_msg(out: ControlOutput, stamp_ns: int,
     set_stamp(msg.header.stamp, stamp_ns)
     msg.position = [float(getattr(out, name)) for name in STATE_NAMES]
     return msg
+
+
+#: The ``~/state`` layout (names :data:`STATE_NAMES`, values in position).
+STATE_LAYOUT = cdr.JointStateLayout(STATE_NAMES, len(STATE_NAMES), 0, 0)
+
+
+def control_output_to_state_bytes(out: ControlOutput, stamp_ns: int) -> bytes:
+    """Return :func:`control_output_to_state_msg`'s message serialized."""
+    return STATE_LAYOUT.pack(stamp_ns, (out.e, out.k_p, out.k_v, out.u, out.v, out.r, out.y))
 
 
 def named_values(msg: JointState, names: Sequence[str]) -> Dict[str, float]:
@@ -271,6 +347,51 @@ def command_from_msg(msg: Float64MultiArray, n_joints: int = 1) -> Tuple[float, 
     if not all(math.isfinite(v) for v in data):
         raise MessageError(f'command has non-finite entries {list(data)}')
     return data
+
+
+_COMMAND_LAYOUTS: Dict[int, cdr.Float64MultiArrayLayout] = {}
+
+
+def command_bytes(values: Sequence[float]) -> bytes:
+    """Return :func:`command_msg`'s message serialized (empty ``layout``, as ros2_control's)."""
+    layout = _COMMAND_LAYOUTS.get(len(values))
+    if layout is None:
+        layout = _COMMAND_LAYOUTS[len(values)] = cdr.Float64MultiArrayLayout(len(values))
+    return layout.pack(values)
+
+
+class CommandReader:
+    """
+    :func:`command_from_msg` for serialized commands.
+
+    A message of a learnt layout is read with two ``struct`` calls; any other is deserialized
+    and validated by :func:`command_from_msg`, and its layout learnt once it passed.
+    """
+
+    def __init__(self, n_joints: int = 1) -> None:
+        self.n_joints = n_joints
+        self._layouts: cdr.LayoutCache[cdr.Float64MultiArrayLayout] = cdr.LayoutCache()
+
+    def read(self, data: bytes) -> Tuple[float, ...]:
+        """Return the command entries; raises :class:`MessageError` as command_from_msg."""
+        layout = self._layouts.find(data)
+        if layout is None:
+            return self._read_exact(data)
+        values = layout.unpack(data)
+        assert values is not None
+        if not all(math.isfinite(v) for v in values):
+            raise MessageError(f'command has non-finite entries {list(values)}')
+        return values
+
+    def _read_exact(self, data: bytes) -> Tuple[float, ...]:
+        msg = _deserialize(data, Float64MultiArray, 'std_msgs/Float64MultiArray')
+        result = command_from_msg(msg, self.n_joints)
+        dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
+        layout = cdr.Float64MultiArrayLayout(len(msg.data), dims, msg.layout.data_offset,
+                                             '<' if data[1] & 1 else '>')
+        if layout.unpack(data) == result:
+            self._layouts.learn(layout)
+        return result
 
 
 # -- poles --------------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 The E-BAC controller: node ``/ebac_controller``.
 
 Per joint state: x3, x4 of ``feedback_joint``, the reference (the built-in step at the message
-stamp, or the last ``~/reference``), one call of :func:`ebac_ros.core.evaluate`, then
+stamp, or the last ``~/reference``), one call of :func:`ebac_ros.core.evaluate_sample`, then
 
 * ``/effort_controller/commands``: ``data`` per ``joints`` entry (v for the first, 0.0 for any
   further joint: the E-BAC has one output),
@@ -26,7 +26,7 @@ import time
 from typing import Any, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from ebac_ros.core import EbacParams, evaluate, NoRealSolutionError, StepProfile
+from ebac_ros.core import EbacParams, evaluate_sample, NoRealSolutionError, StepProfile
 from ebac_ros.core.errors import EbacError
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.executor import spin
@@ -94,17 +94,16 @@ class EbacController(TableParameters, Node):
         self._state_pub = self.create_publisher(JointState, '~/state', DATA_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        # Bytes in and out on the loop's topics (conversions: the CDR layouts and why).
         self._joint_state_sub = self.create_subscription(
-            JointState, STATE_TOPIC, self._on_joint_state, DATA_QOS)
+            JointState, STATE_TOPIC, self._on_joint_state, DATA_QOS, raw=True)
+        self._feedback_reader = conv.FeedbackReader(self._feedback_joint)
         self._reference_sub = self.create_subscription(
             Float64, '~/reference', self._on_reference, COMMAND_QOS)
         # On the node clock: under use_sim_time, staleness is measured in sim time, so a
         # lockstep simulator that waits is not mistaken for one that stopped. The timer counts
         # the samples between its ticks, so a sample costs no clock read.
         self._staleness_timer = self._make_staleness_timer()
-        self._state_msg = conv.control_output_to_state_msg(evaluate(self._config.params, 0.0,
-                                                                    0.0, 0.0), 0)
-        self._command_msg = conv.command_msg(_command_values(0.0, self._config.n_joints))
         self._diagnostics_timer = self.create_timer(
             DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=self._steady)
 
@@ -157,11 +156,11 @@ class EbacController(TableParameters, Node):
             self._event_diagnostic(DiagnosticStatus.WARN,
                                    f'ignored non-finite reference {msg.data}')
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, data: bytes) -> None:
         config = self._config
         self._received += 1
         try:
-            stamp_ns, x3, x4 = conv.feedback_of(msg, self._feedback_joint)
+            stamp_ns, x3, x4 = self._feedback_reader.read(data)
         except conv.MessageError as err:
             self._malformed += 1
             self._publish_safe()
@@ -170,10 +169,10 @@ class EbacController(TableParameters, Node):
             return
         r = config.profile.value(stamp_ns * 1e-9) if config.use_profile else self._reference
         try:
-            out = evaluate(config.params, r, x3, x4)
+            out = evaluate_sample(config.params, r, x3, x4)
         except NoRealSolutionError as err:
             self._fallbacks += 1
-            out = evaluate(config.fallback, r, x3, x4)
+            out = evaluate_sample(config.fallback, r, x3, x4)
             self._event_diagnostic(DiagnosticStatus.WARN,
                                    f'fixed gains for the sample at {stamp_ns * 1e-9:.6f} s: {err}')
         except (EbacError, ArithmeticError, ValueError) as err:
@@ -182,13 +181,11 @@ class EbacController(TableParameters, Node):
                                    f'{err}')
             return
         self._publish_command(float(out.v), config.n_joints)
-        self._state_pub.publish(conv.control_output_to_state_msg(out, stamp_ns,
-                                                                 self._state_msg))
+        self._state_pub.publish(conv.control_output_to_state_bytes(out, stamp_ns))
         self._samples += 1
 
     def _publish_command(self, v: float, n_joints: int) -> None:
-        self._command_pub.publish(conv.command_msg(_command_values(v, n_joints),
-                                                   self._command_msg))
+        self._command_pub.publish(conv.command_bytes(_command_values(v, n_joints)))
 
     def _publish_safe(self) -> None:
         self._publish_command(0.0, self._config.n_joints)
