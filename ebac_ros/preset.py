@@ -80,6 +80,8 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
         'clock_mode': ParamSpec('lockstep', '"lockstep": publish /clock and advance one sample '
                                 'per command; "realtime": wall-clock timer', read_only=True,
                                 choices=('lockstep', 'realtime')),
+        'clock_period_s': ParamSpec(0.01, 'Lockstep: publish /clock at the first sample and then '
+                                    'every this much sim time (s); 0 = every sample', 0.0, 10.0),
         'lockstep_timeout_s': ParamSpec(0.5, 'Lockstep: wall time to wait for a command before '
                                         'advancing with the last one (s)', 1e-3, 60.0),
         'start_delay_s': ParamSpec(0.0, 'Wall time to wait before the first sample (s), for '
@@ -135,6 +137,8 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                      read_only=True),
         'warn_margin_rad_s': ParamSpec(1.0, 'WARN when the stability margin is below this',
                                        0.0, 1e6),
+        'input_period_s': ParamSpec(0.005, 'Wall time between two takes of the queued '
+                                    'controller records (s); the queue holds 1000', 1e-4, 0.2),
         **_MODEL,
     },
 }

@@ -15,6 +15,7 @@ or ``ExternalShutdownException`` (SIGTERM shuts the context down), the two excep
 node's ``main`` catches.
 """
 
+import gc
 import os
 from typing import Callable, Optional
 
@@ -46,6 +47,18 @@ def make_executor(context: Optional[Context] = None, kind: Optional[str] = None)
     return SingleThreadedExecutor(context=context)
 
 
+def settle_heap() -> None:
+    """
+    Move everything allocated so far out of the garbage collector's sight (``gc.freeze``).
+
+    A node imports numpy, scipy and rclpy: some 100,000 long-lived objects that every full
+    collection would walk again, a pause of milliseconds in the middle of a 1 kHz loop. Called
+    once the node is built, before it spins; the objects a sample creates are still collected.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def spin(node: Node, executor: Optional[Executor] = None,
          until: Optional[Callable[[], bool]] = None) -> None:
     """
@@ -57,6 +70,7 @@ def spin(node: Node, executor: Optional[Executor] = None,
     own = executor is None
     ex = make_executor(node.context) if own else executor
     ex.add_node(node)
+    settle_heap()
     try:
         while node.context.ok() and not (until is not None and until()):
             ex.spin_once(timeout_sec=SPIN_PERIOD_S)

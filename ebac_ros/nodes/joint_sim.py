@@ -6,7 +6,9 @@ per command, the same arithmetic as :func:`ebac_ros.core.simulate_sampled`) and 
 
 * publishes ``/joint_states`` (motor_joint: x1, x2, drive output tau; link_joint: x3, x4),
 * subscribes ``/effort_controller/commands`` (``data[0]`` = drive input v of motor_joint),
-* publishes ``/clock`` in lockstep mode, ``/diagnostics`` at about 1 Hz,
+* publishes ``/clock`` in lockstep mode (at the first sample, then every ``clock_period_s`` of
+  sim time: 0.01 s by default, as Gazebo's ``/clock`` publish rate is a parameter too; sim-time
+  timers tick at that resolution, stamps are unaffected), ``/diagnostics`` at about 1 Hz,
 * serves ``~/reset`` (``std_srvs/Trigger``): back to the initial state and t = 0.
 
 ``clock_mode: lockstep``: sample k is published at sim time k * period_s (the joint state
@@ -16,10 +18,18 @@ waits for the command and advances one sample; so a lockstep run is exactly
 ``simulate_sampled``. A command missing after ``lockstep_timeout_s`` of wall time is counted as
 missed and the last command is held.
 
-``clock_mode: realtime``: a wall-clock timer at ``period_s``; stamps are the node clock's time;
-the last command is held, and the drive input goes to 0 once it is older than
-``command_timeout_s``. The joint does not wait for a late timer: a tick advances the simulation
-to the sample due at that wall time (the skipped samples are counted, not published).
+``clock_mode: realtime``: a deadline loop at ``period_s`` on the steady clock (the executor
+waits for events until the next sample is due); stamps are the node clock's time; the last
+command is held, and the drive input goes to 0 once it is older than ``command_timeout_s``. The
+joint does not wait for a late wake-up: a sample advances the simulation to the sample due at
+that wall time (the skipped samples are counted, not published).
+
+Both modes measure the state-to-command round trip (joint state published -> first command
+received) of every sample in a histogram; the final log line and ``/diagnostics`` report its
+p50/p99/max, in real time also the lateness of the samples against their deadlines.
+
+The loop's topics move serialized bytes (``/joint_states`` written, commands read raw, see
+:mod:`ebac_ros.nodes.conversions`): an rclpy message object costs more than the DDS write.
 
 In both modes the node waits before the first sample until ``wait_for_subscribers``
 subscriptions on ``/joint_states`` are matched and a command publisher is (then
@@ -40,7 +50,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import JointSimulator
 from ebac_ros.core.errors import EbacError
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.executor import make_executor, spin
+from ebac_ros.nodes.executor import make_executor, settle_heap, SPIN_PERIOD_S
 from ebac_ros.nodes.params import check_parameters, declare_from_table, read_all, TableParameters
 from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
 from ebac_ros.preset import build_model, PARAMETERS, ParamSpec
@@ -70,12 +80,60 @@ EXTRA_PARAMETERS = {
 TABLE = {**PARAMETERS[NODE_NAME], **EXTRA_PARAMETERS}
 
 DIAGNOSTICS_PERIOD_S = 1.0
+#: Send times kept for matching commands to samples (a command later than this is unmatched).
+SENT_RING = 256
+#: Samples without a command after which real time stops waiting for their commands.
+RESYNC_SAMPLES = 100
 #: Least wall time between two immediate (event) diagnostics, so a bad publisher cannot flood.
 EVENT_DIAGNOSTICS_MIN_S = 0.2
 WAIT_LOG_PERIOD_S = 5.0
 #: Wall time the node waits for its last samples to be acknowledged before it exits.
 FLUSH_TIMEOUT_S = 2.0
 CLOCK_FLUSH_TIMEOUT_S = 0.2
+
+
+class LatencyHistogram:
+    """
+    Round trips (joint state published -> first command received) in 10 us bins up to 50 ms.
+
+    Constant memory and about a microsecond per sample, so it runs on every sample.
+    """
+
+    BIN_NS = 10_000
+    BINS = 5000
+
+    def __init__(self) -> None:
+        self._counts = [0] * (self.BINS + 1)   # the last bin holds everything longer
+        self._n = 0
+        self._max_ns = 0
+
+    def add(self, latency_ns: int) -> None:
+        """Count one round trip."""
+        self._counts[min(latency_ns // self.BIN_NS, self.BINS)] += 1
+        self._n += 1
+        if latency_ns > self._max_ns:
+            self._max_ns = latency_ns
+
+    def percentile_ms(self, q: float) -> float:
+        """Return the q-th percentile (upper bin edge, ms); NaN before the first round trip."""
+        if self._n == 0:
+            return math.nan
+        wanted = q / 100.0 * self._n
+        seen = 0
+        for i, count in enumerate(self._counts):
+            seen += count
+            if seen >= wanted and count:
+                return min((i + 1) * self.BIN_NS, self._max_ns) * 1e-6
+        return self._max_ns * 1e-6
+
+    def max_ms(self) -> float:
+        """Return the longest round trip (ms); NaN before the first one."""
+        return self._max_ns * 1e-6 if self._n else math.nan
+
+    def describe(self) -> str:
+        """Return 'p50 a ms, p99 b ms, max c ms (n)'."""
+        return (f'p50 {self.percentile_ms(50):.3f} ms, p99 {self.percentile_ms(99):.3f} ms, '
+                f'max {self.max_ms():.3f} ms ({self._n})')
 
 
 class JointSim(TableParameters, Node):
@@ -91,6 +149,7 @@ class JointSim(TableParameters, Node):
         self._sim = JointSimulator(build_model(values), float(values['period_s']),
                                    int(values['substeps']), values['initial_state'])
         self._dt_ns = int(round(float(values['period_s']) * conv.NS_PER_S))
+        self._next_clock_ns = 0
         self._lockstep = values['clock_mode'] == 'lockstep'
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self._lockstep and self.get_parameter('use_sim_time').value:
@@ -108,19 +167,24 @@ class JointSim(TableParameters, Node):
                            if self._lockstep else None)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        # Bytes in and out on the loop's topics (conversions: the CDR layouts and why).
         self._command_sub = self.create_subscription(
-            Float64MultiArray, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
+            Float64MultiArray, COMMAND_TOPIC, self._on_command, COMMAND_QOS, raw=True)
+        self._command_reader = conv.CommandReader(1)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics_timer = self.create_timer(
             DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer, clock=self._steady)
-        self._tick_timer = None
 
-        self._state_msg = conv.arrays_to_joint_state(0, self._sim.x, 0.0)
-        self._clock_msg = conv.clock_msg(0)
         self._command = 0.0
         self._command_time_s = -math.inf
+        # Commands are matched to samples by order: the controller answers every joint state
+        # once, in order, so the n-th command answers the n-th sample published.
         self._answers = 0
-        self._answers_at_tick = 0
+        self._published = 0
+        self._latency = LatencyHistogram()
+        self._lateness = LatencyHistogram()
+        self._next_tick_s = 0.0
+        self._sent_ns = [0] * SENT_RING
         self._samples = 0
         self._missed = 0
         self._rejected = 0
@@ -148,14 +212,21 @@ class JointSim(TableParameters, Node):
 
     def _on_parameters_set(self, params: List[Parameter]) -> None:
         self._values = read_all(self, TABLE)
+        self._next_clock_ns = min(self._next_clock_ns, self._sim.step_index * self._dt_ns)
+
+    @property
+    def _clock_period_ns(self) -> int:
+        return int(round(float(self._values['clock_period_s']) * conv.NS_PER_S))
 
     # -- callbacks -------------------------------------------------------------------------
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, data: bytes) -> None:
         # Every command answers a sample, a rejected one too (the lockstep loop must not wait
         # for a timeout because the controller sent NaN); only a good one replaces the held v.
-        self._answers += 1
+        if self._answers < self._published:
+            self._latency.add(time.monotonic_ns() - self._sent_ns[self._answers % SENT_RING])
+            self._answers += 1
         try:
-            (value,) = conv.command_from_msg(msg, 1)
+            (value,) = self._command_reader.read(data)
         except conv.MessageError as err:
             self._rejected += 1
             self._event_diagnostic(f'rejected command, holding {self._command:g}: {err}')
@@ -198,6 +269,9 @@ class JointSim(TableParameters, Node):
             KeyValue(key='rejected_commands', value=str(self._rejected)),
             KeyValue(key='stale_command_samples', value=str(self._stale)),
             KeyValue(key='skipped_samples', value=str(self._overruns)),
+            KeyValue(key='round_trip_p50_ms', value=f'{self._latency.percentile_ms(50):.3f}'),
+            KeyValue(key='round_trip_p99_ms', value=f'{self._latency.percentile_ms(99):.3f}'),
+            KeyValue(key='round_trip_max_ms', value=f'{self._latency.max_ms():.3f}'),
         ]
         array = DiagnosticArray(status=[status])
         stamp_ns = (self._sim.step_index * self._dt_ns if self._lockstep
@@ -213,6 +287,7 @@ class JointSim(TableParameters, Node):
     def _apply_reset(self) -> None:
         self._reset_requested = False
         self._sim.reset()
+        self._next_clock_ns = 0
         self._command = 0.0
         self._command_time_s = -math.inf
         self._started = False
@@ -222,17 +297,19 @@ class JointSim(TableParameters, Node):
     def _publish_sample(self, stamp_ns: int) -> None:
         # The joint state first: it starts the controller's work, which /clock does not.
         tau = self._sim.drive_output(self._command)
-        self._state_pub.publish(
-            conv.arrays_to_joint_state(stamp_ns, self._sim.x, tau, self._state_msg))
-        if self._clock_pub is not None:
-            conv.set_stamp(self._clock_msg.clock, stamp_ns)
-            self._clock_pub.publish(self._clock_msg)
+        self._sent_ns[self._published % SENT_RING] = time.monotonic_ns()
+        self._published += 1
+        self._state_pub.publish(conv.joint_state_bytes(stamp_ns, self._sim.x, tau))
+        if self._clock_pub is not None and stamp_ns >= self._next_clock_ns:
+            self._clock_pub.publish(conv.clock_bytes(stamp_ns))
+            self._next_clock_ns = stamp_ns + self._clock_period_ns
         self._samples += 1
 
     def run(self) -> None:
         """Run until the duration is reached or the context shuts down."""
         executor = make_executor(self.context)
         executor.add_node(self)
+        settle_heap()
         try:
             if self._lockstep:
                 self._run_lockstep(executor)
@@ -255,7 +332,9 @@ class JointSim(TableParameters, Node):
         rate = f' ({self._samples / loop_s:.0f} samples/s)' if loop_s > 0.0 else ''
         self.get_logger().info(
             f'done: {self._samples} samples in {loop_s:.3f} s{rate}, {self._missed} missed, '
-            f'{self._rejected} rejected commands, {self._overruns} skipped (late timer)')
+            f'{self._rejected} rejected commands, {self._overruns} skipped (late timer); '
+            f'state-to-command round trip {self._latency.describe()}'
+            + ('' if self._lockstep else f'; sample lateness {self._lateness.describe()}'))
 
     def _spin_for(self, executor: Executor, wall_s: float) -> None:
         deadline = time.monotonic() + wall_s
@@ -315,20 +394,31 @@ class JointSim(TableParameters, Node):
         self._wait_for_peers(executor)
         self.get_logger().info('first sample')
         self._loop_start_s = time.monotonic()
-        self._tick_timer = self.create_timer(
-            float(self._values['period_s']), self._on_tick, clock=self._steady)
-        spin(self, executor, until=lambda: self._done)
+        # A deadline loop, not an executor timer: the executor waits for events until the
+        # next sample is due and the sample runs in this loop, one hand-over less than a timer
+        # callback (which the EventsExecutor queues from its timer thread).
+        self._next_tick_s = time.monotonic()
+        while self.context.ok() and not self._done:
+            wait_s = self._next_tick_s - time.monotonic()
+            if wait_s > 0.0:
+                executor.spin_once(timeout_sec=min(wait_s, SPIN_PERIOD_S))
+                continue
+            self._on_tick()
 
     def _on_tick(self) -> None:
         now_s = time.monotonic()
+        self._lateness.add(int((now_s - self._next_tick_s) * conv.NS_PER_S))
         if self._reset_requested:
             self._apply_reset()
         if not self._started:
             self._started = True
             self._epoch_s = now_s
         else:
-            if self._answers == self._answers_at_tick:
-                self._missed += 1
+            behind = self._published - self._answers
+            if behind > 0:
+                self._missed += 1         # the last sample's command has not arrived
+            if behind > RESYNC_SAMPLES:
+                self._answers = self._published   # a controller that restarted answers anew
             age_s = now_s - self._command_time_s
             if math.isfinite(age_s) and age_s > float(self._values['command_timeout_s']):
                 self._stale += 1
@@ -345,7 +435,8 @@ class JointSim(TableParameters, Node):
         if self._duration_reached():
             self._done = True
             return
-        self._answers_at_tick = self._answers
+        self._next_tick_s = self._epoch_s + (self._sim.step_index + 1) * float(
+            self._values['period_s'])
         self._publish_sample(self.get_clock().now().nanoseconds)
 
 
