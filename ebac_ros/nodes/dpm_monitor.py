@@ -11,7 +11,13 @@ For a sample it freezes psi(x3) and the controller's gains K_p(e), K_v(e) and ca
   the right half plane).
 
 Input: ``/ebac_controller/state`` alone, taken raw: only its stamp is read, and only the samples
-that are published are deserialized, so following a 1 kHz loop costs little. The link angle is
+that are published are deserialized, so following a 1 kHz loop costs little. The records are
+taken in batches, every ``input_period_s`` of wall time, from a subscription that belongs to a
+hidden helper node (``_dpm_monitor_input``) which no executor spins: DDS queues the records
+(keep_last 1000) and no thread of this process wakes per record. A wake-up per 1 kHz message
+cost the loop more than anything the monitor computes (bench_loop.py: lockstep 0.62 of the
+ping-pong with a callback per record, 0.69 in batches). A gap in the records' publication
+sequence numbers (the queue overflowed) is counted and shown on ``/diagnostics``. The link angle is
 recovered from the record, x3 = y / K_p(e) (eq. (7): y = K_p(e) x3); over the paper run that x3
 agrees with the joint state's to a few 1e-15 relative, and the poles are bit-identical. Only a
 sample with K_p(e) = 0 (x3 not recoverable) needs ``/joint_states``: the monitor then subscribes
@@ -138,9 +144,16 @@ class DpmMonitor(TableParameters, Node):
             PARAMETER_EVENTS_QOS)
         # /joint_states only once a sample needs it (K_p(e) = 0): one receive less per sample.
         self._joint_state_sub: Optional[Any] = None
-        self._controller_state_sub = self.create_subscription(
-            JointState, f'{self._controller_node}/state', self._on_controller_state_raw,
-            DATA_QOS, raw=True)
+        self._input_node = rclpy.create_node(
+            f'_{self.get_name()}_input', namespace=self.get_namespace(), context=self.context,
+            use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
+        # Never called: the input node is not spun; _on_input_timer takes the queue.
+        self._controller_state_sub = self._input_node.create_subscription(
+            JointState, f'{self._controller_node}/state', _not_spun, DATA_QOS, raw=True)
+        self._last_sequence: Optional[int] = None
+        self._lost = 0
+        self._input_timer = self.create_timer(float(self._values['input_period_s']),
+                                              self._on_input_timer, clock=self._steady)
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
@@ -152,6 +165,16 @@ class DpmMonitor(TableParameters, Node):
     def _on_parameters_set(self, params: List[Parameter]) -> None:
         self._values = read_all(self, TABLE)
         self._period_ns = int(round(float(self._values['period_s']) * conv.NS_PER_S))
+        if any(p.name == 'input_period_s' for p in params):
+            self._input_timer.cancel()
+            self.destroy_timer(self._input_timer)
+            self._input_timer = self.create_timer(float(self._values['input_period_s']),
+                                                  self._on_input_timer, clock=self._steady)
+
+    def destroy_node(self) -> None:
+        """Destroy the hidden input node with this one."""
+        self._input_node.destroy_node()
+        super().destroy_node()
 
     # -- model and gains from the other nodes ----------------------------------------------
     def _on_fetch_timer(self) -> None:
@@ -257,6 +280,25 @@ class DpmMonitor(TableParameters, Node):
             self._joint_state_sub = self.create_subscription(
                 JointState, '/joint_states', self._on_joint_state_raw, DATA_QOS, raw=True)
 
+    def _on_input_timer(self) -> None:
+        """Take every queued controller record, in arrival order."""
+        sub = self._controller_state_sub
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    return
+                data, info = taken
+                sequence = info.get('publication_sequence_number')
+                if isinstance(sequence, int):
+                    last = self._last_sequence
+                    if last is not None and sequence > last + 1:
+                        self._lost += sequence - last - 1
+                        self._problem(DiagnosticStatus.WARN, f'{self._lost} controller records '
+                                      'lost (input queue overflowed)')
+                    self._last_sequence = sequence
+                self._on_controller_state_raw(data)
+
     def _on_controller_state_raw(self, data: bytes) -> None:
         try:
             stamp_ns = conv.cdr_stamp_ns(data)
@@ -311,6 +353,7 @@ class DpmMonitor(TableParameters, Node):
 
     def _recompute_last(self) -> None:
         """Re-evaluate the last sample with the controller's new gain parameters."""
+        self._on_input_timer()   # the newest record first
         if self._model is None or self._last_state_raw is None:
             return
         stamp_ns = conv.cdr_stamp_ns(self._last_state_raw)
@@ -381,6 +424,7 @@ class DpmMonitor(TableParameters, Node):
         status.values = [
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),
+            KeyValue(key='lost_controller_records', value=str(self._lost)),
             KeyValue(key='model_source', value=self._model_source or 'pending'),
             KeyValue(key='pole_model', value=str(self._values['pole_model'])),
             KeyValue(key='last_problem', value=self._last_problem),
@@ -392,6 +436,10 @@ class DpmMonitor(TableParameters, Node):
         array.header.stamp = (conv.ns_to_stamp(last_ns) if last_ns is not None
                               else self.get_clock().now().to_msg())
         self._diagnostics_pub.publish(array)
+
+
+def _not_spun(data: bytes) -> None:
+    raise AssertionError('the input node is never spun')
 
 
 def _plain(value: Any) -> Any:
