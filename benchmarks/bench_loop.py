@@ -9,14 +9,19 @@ data QoS (reliable, volatile, keep_last 1000); with the default executor and wit
 
     ratio = lockstep samples/s (joint_sim + ebac_controller + dpm_monitor) / best ping-pong rt/s
 
-is the share of the middleware limit the loop reaches (target >= 0.7).
+is the share of the middleware limit the loop reaches (target >= 0.7). The loop's nodes move
+serialized bytes (raw subscriptions, ``publish(bytes)``); for reference the run also measures a
+ping-pong that does the same, and prints the loop's ratio to it.
 
-Real time: joint_sim at 1 kHz on a wall-clock timer with the controller and the monitor for
-``--realtime-s`` seconds. Reported: samples per wall second, the share of samples whose command
-reached joint_sim before its next sample (joint_sim's own count; target >= 99.9 %), p50/p99 of
-the state-to-command latency seen by an observer (receipt time of ``/ebac_controller/state``
-minus the sample stamp: the command is published just before that record), and each node's CPU
-share (psutil, by pid).
+Real time: joint_sim at 1 kHz on its deadline loop with the controller and the monitor for
+``--realtime-s`` seconds (no observer process: joint_sim measures). Reported: samples per wall
+second, the share of samples whose command reached joint_sim before its next sample (commands
+matched to samples by order; a sample the joint skipped because it woke more than a period
+late counts as late too; target >= 99.9 %), p50/p99/max of the state-to-command round trip
+(joint state published -> its command received, in joint_sim), and each node's CPU share
+(psutil, by pid). In the same run, the baseline for that share: the two-process ping-pong
+paced at 1 kHz on the same kind of deadline loop, moving bytes, and the share of its pings
+answered before the next one: what the middleware and this machine allow any loop.
 
 Load on this machine moves every number: compare only within one run. Every process is started
 in its own session and stopped by pid (SIGINT, SIGTERM, SIGKILL) in a finally block.
@@ -42,7 +47,8 @@ if str(REPO) not in sys.path:
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
 PRESET = REPO / 'config' / 'paper.yaml'
-DONE_RE = re.compile(r'done: (\d+) samples in ([0-9.]+) s.*?(\d+) missed')
+DONE_RE = re.compile(r'done: (\d+) samples in ([0-9.]+) s.*?(\d+) missed.*?(\d+) skipped')
+ROUND_TRIP_RE = re.compile(r'round trip p50 ([0-9.]+) ms, p99 ([0-9.]+) ms, max ([0-9.]+) ms')
 
 
 # -- processes ----------------------------------------------------------------------------------
@@ -84,8 +90,14 @@ def node_cmd(name, *params):
 
 # -- baseline: bare ping-pong -------------------------------------------------------------------
 
-def role_main(role, executor_kind, count):
-    """Run one side of the ping-pong (a child process of this script)."""
+def role_main(role, executor_kind, count, raw=False, pace_s=0.0):
+    """
+    Run one side of the ping-pong (a child process of this script).
+
+    ``raw``: publish bytes and subscribe with ``raw=True`` (as the package's loop does).
+    ``pace_s`` > 0: the ping side sends one ping per period on its own deadline loop (as
+    joint_sim does in real time) and counts the pings not answered before the next one.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Float64MultiArray
@@ -100,7 +112,8 @@ def role_main(role, executor_kind, count):
     try:
         if role == 'pong':
             pub = node.create_publisher(Float64MultiArray, 'bench_pong', COMMAND_QOS)
-            node.create_subscription(Float64MultiArray, 'bench_ping', pub.publish, DATA_QOS)
+            node.create_subscription(Float64MultiArray, 'bench_ping', pub.publish, DATA_QOS,
+                                     raw=raw)
             while rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
             return
@@ -110,19 +123,28 @@ def role_main(role, executor_kind, count):
         def on_pong(msg):
             answers[0] += 1
 
-        sub = node.create_subscription(Float64MultiArray, 'bench_pong', on_pong, COMMAND_QOS)
+        sub = node.create_subscription(Float64MultiArray, 'bench_pong', on_pong, COMMAND_QOS,
+                                       raw=raw)
         while pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1:
             executor.spin_once(timeout_sec=0.05)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
         msg = Float64MultiArray(data=[0.0])
+        if raw:
+            from rclpy.serialization import serialize_message
+            msg = serialize_message(msg)
+        if pace_s > 0.0:
+            print(json.dumps(_paced_pings(executor, pub, msg, answers, count, pace_s)),
+                  flush=True)
+            return
         latencies = []
         started = time.perf_counter()
         for i in range(count):
             sent = time.perf_counter()
             before = answers[0]
-            msg.data = [float(i)]
+            if not raw:
+                msg.data = [float(i)]
             pub.publish(msg)
             while answers[0] == before:
                 executor.spin_once(timeout_sec=1.0)
@@ -141,15 +163,46 @@ def role_main(role, executor_kind, count):
         rclpy.try_shutdown()
 
 
-def pingpong(executor_kind, count, timeout_s=60.0):
-    """Return the round-trip rate of a two-process ping-pong."""
+def _paced_pings(executor, pub, msg, answers, count, pace_s):
+    """Send ``count`` pings on a deadline loop; return the on-time share and latencies."""
+    import numpy as np
+    latencies = []
+    missed = 0
+    next_s = time.monotonic()
+    sent_s = None
+    answered = answers[0]
+    for i in range(count + 1):
+        while True:
+            now_s = time.monotonic()
+            if sent_s is not None and answers[0] != answered:
+                latencies.append(now_s - sent_s)
+                sent_s, answered = None, answers[0]
+            if now_s >= next_s:
+                break
+            executor.spin_once(timeout_sec=next_s - now_s)
+        if sent_s is not None:
+            missed += 1                           # no answer before the next ping
+            answered = answers[0]
+        if i == count:
+            break
+        next_s += pace_s
+        sent_s = time.monotonic()
+        pub.publish(msg)
+    lat_ms = 1e3 * np.asarray(latencies)
+    return {'pings': count, 'missed': missed, 'in_time_share': 1.0 - missed / count,
+            'p50_ms': float(np.percentile(lat_ms, 50)), 'p99_ms': float(np.percentile(lat_ms, 99))}
+
+
+def pingpong(executor_kind, count, timeout_s=60.0, raw=False, pace_s=0.0):
+    """Return the round-trip rate (or, paced, the on-time share) of a two-process ping-pong."""
     env = ros_env()
     pong = ping = None
+    extra = (['--raw'] if raw else []) + (['--pace-s', pace_s] if pace_s else [])
     try:
-        pong = start([sys.executable, __file__, '--role', 'pong', '--executor', executor_kind],
-                     env)
+        pong = start([sys.executable, __file__, '--role', 'pong', '--executor', executor_kind]
+                     + extra, env)
         ping = start([sys.executable, __file__, '--role', 'ping', '--executor', executor_kind,
-                      '--count', count], env, stdout=subprocess.PIPE, text=True)
+                      '--count', count] + extra, env, stdout=subprocess.PIPE, text=True)
         out, _ = ping.communicate(timeout=timeout_s)
         return json.loads(out.strip().splitlines()[-1])
     finally:
@@ -185,78 +238,51 @@ def lockstep(samples, executor_kind, timeout_s=120.0):
 
 def realtime(seconds, executor_kind, timeout_s=60.0):
     """Run the loop at 1 kHz in real time; return timing, latency and CPU figures."""
-    import numpy as np
     import psutil
-    import rclpy
-    from rclpy.parameter import Parameter  # noqa: F401 - rclpy must be importable here
-    from sensor_msgs.msg import JointState
-
-    from ebac_ros.nodes.conversions import cdr_stamp_ns
-    from ebac_ros.nodes.executor import make_executor
-    from ebac_ros.nodes.qos import DATA_QOS
 
     env = ros_env(executor_kind)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
-    observer = rclpy.create_node('bench_observer', context=context)
-    latencies_ns = []
-
-    def on_state(data):
-        latencies_ns.append(time.time_ns() - cdr_stamp_ns(data))
-
-    state_sub = observer.create_subscription(JointState, '/ebac_controller/state', on_state,
-                                             DATA_QOS, raw=True)
-    executor = make_executor(context, 'events')
-    executor.add_node(observer)
     procs = {}
-    try:
-        for name in ('ebac_controller', 'dpm_monitor'):
-            procs[name] = start(node_cmd(name), env, stderr=subprocess.DEVNULL)
-        # joint_sim waits for its own subscribers only: connect the observer first.
-        deadline = time.monotonic() + timeout_s
-        while state_sub.get_publisher_count() < 1 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        procs['joint_sim'] = sim = start(
-            node_cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={seconds}',
-                     'wait_for_subscribers:=1'),
-            env, stderr=subprocess.PIPE, text=True)
-        cpu = {name: psutil.Process(p.pid) for name, p in procs.items()}
-        # joint_sim waits for the controller and the monitor; measure CPU from the first sample.
-        deadline = time.monotonic() + timeout_s
-        while not latencies_ns and time.monotonic() < deadline and sim.poll() is None:
-            executor.spin_once(timeout_sec=0.05)
-        for proc in cpu.values():
-            proc.cpu_percent(None)
-        started = time.monotonic()
-        cpu_pct = {}
-        while sim.poll() is None and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-            if time.monotonic() - started >= 0.95 * seconds and not cpu_pct:
-                cpu_pct = {name: proc.cpu_percent(None) for name, proc in cpu.items()}
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        _, err = sim.communicate(timeout=10.0)
-        match = DONE_RE.search(err)
-        if match is None:
-            raise RuntimeError(f'joint_sim did not finish:\n{err}')
-        n, loop_s, missed = int(match.group(1)), float(match.group(2)), int(match.group(3))
-        lat_ms = np.asarray(latencies_ns, dtype=float) * 1e-6
-        return {
-            'samples': n, 'wall_s': loop_s, 'rate_hz': n / loop_s,
-            'in_time_share': 1.0 - missed / max(n - 1, 1),
-            'observed_before_next_share': float(np.mean(lat_ms < 1.0)) if len(lat_ms) else 0.0,
-            'p50_ms': float(np.percentile(lat_ms, 50)) if len(lat_ms) else float('nan'),
-            'p99_ms': float(np.percentile(lat_ms, 99)) if len(lat_ms) else float('nan'),
-            'states_observed': len(lat_ms),
-            'cpu_pct': cpu_pct,
-        }
-    finally:
-        for proc in reversed(list(procs.values())):
-            stop(proc)
-        executor.shutdown()
-        observer.destroy_node()
-        rclpy.try_shutdown(context=context)
+    with tempfile.TemporaryFile('w+') as sim_log:
+        try:
+            for name in ('ebac_controller', 'dpm_monitor'):
+                procs[name] = start(node_cmd(name), env, stderr=subprocess.DEVNULL)
+            procs['joint_sim'] = sim = start(
+                node_cmd('joint_sim', 'clock_mode:=realtime', f'duration_s:={seconds}',
+                         'wait_for_subscribers:=1'), env, stderr=sim_log)
+            cpu = {name: psutil.Process(p.pid) for name, p in procs.items()}
+            # joint_sim waits for the controller; measure CPU from its first sample on.
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline and sim.poll() is None:
+                sim_log.seek(0)
+                if 'first sample' in sim_log.read():
+                    break
+                time.sleep(0.01)
+            for proc in cpu.values():
+                proc.cpu_percent(None)
+            time.sleep(0.95 * seconds)
+            cpu_pct = {name: proc.cpu_percent(None) for name, proc in cpu.items()}
+            sim.wait(timeout=max(deadline - time.monotonic(), 1.0))
+        finally:
+            for proc in reversed(list(procs.values())):
+                stop(proc)
+        sim_log.seek(0)
+        err = sim_log.read()
+    match = DONE_RE.search(err)
+    if match is None:
+        raise RuntimeError(f'joint_sim did not finish:\n{err}')
+    n, loop_s, missed = int(match.group(1)), float(match.group(2)), int(match.group(3))
+    skipped = int(match.group(4))
+    trip = ROUND_TRIP_RE.search(err)
+    return {
+        'samples': n, 'wall_s': loop_s, 'rate_hz': n / loop_s, 'missed': missed,
+        'skipped': skipped,
+        # a skipped sample (the joint's own deadline missed) is not on time either
+        'in_time_share': 1.0 - (missed + skipped) / max(n - 1 + skipped, 1),
+        'round_trip_p50_ms': float(trip.group(1)) if trip else float('nan'),
+        'round_trip_p99_ms': float(trip.group(2)) if trip else float('nan'),
+        'round_trip_max_ms': float(trip.group(3)) if trip else float('nan'),
+        'cpu_pct': cpu_pct,
+    }
 
 
 def main(argv=None):
@@ -265,6 +291,8 @@ def main(argv=None):
     parser.add_argument('--role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
     parser.add_argument('--count', type=int, default=4000, help=argparse.SUPPRESS)
     parser.add_argument('--executor', default='events', help=argparse.SUPPRESS)
+    parser.add_argument('--raw', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--pace-s', type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument('--pings', type=int, default=3000, help='ping-pong round trips per run')
     parser.add_argument('--samples', type=int, default=3001, help='lockstep samples per run')
     parser.add_argument('--reps', type=int, default=3,
@@ -274,7 +302,7 @@ def main(argv=None):
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     args = parser.parse_args(argv)
     if args.role:
-        role_main(args.role, args.executor, args.count)
+        role_main(args.role, args.executor, args.count, args.raw, args.pace_s)
         return 0
 
     out = {'baseline': {}, 'lockstep': {}}
@@ -302,7 +330,14 @@ def main(argv=None):
     out['ratio_same_executor'] = {
         kind: out['lockstep'][kind]['rate_hz'] / out['baseline'][kind]['rate_hz']
         for kind in out['lockstep']}
+    print('ping-pong moving bytes (raw=True, as the loop does) ...', file=log, flush=True)
+    out['baseline_raw'] = pingpong('events', args.pings, raw=True)
+    out['ratio_to_raw_baseline'] = best_loop / out['baseline_raw']['rate_hz']
     if args.realtime_s > 0:
+        pings = int(round(args.realtime_s * 1000))
+        print(f'ping-pong paced at 1 kHz for {args.realtime_s:g} s ...', file=log, flush=True)
+        out['baseline_paced'] = pingpong('events', pings, timeout_s=args.realtime_s + 60,
+                                         raw=True, pace_s=1e-3)
         print(f'real time at 1 kHz for {args.realtime_s:g} s ...', file=log, flush=True)
         out['realtime'] = realtime(args.realtime_s, 'events')
     if args.json:
@@ -321,12 +356,23 @@ def main(argv=None):
     verdict = 'meets' if out['ratio'] >= 0.7 else 'misses'
     print(f'ratio (best loop median / best ping-pong median): {out["ratio"]:.2f} ({verdict} the '
           '0.7 target)')
+    raw = out['baseline_raw']
+    print(f'for reference, a ping-pong moving bytes: {raw["rate_hz"]:.0f} rt/s; the loop\'s '
+          f'ratio to it {out["ratio_to_raw_baseline"]:.2f}')
     if 'realtime' in out:
         rt = out['realtime']
+        paced = out['baseline_paced']
+        print(f'baseline ping-pong paced at 1 kHz: {100 * paced["in_time_share"]:.3f} % answered '
+              f'before the next ping ({paced["missed"]} of {paced["pings"]} late), round trip '
+              f'p50 {paced["p50_ms"]:.3f} ms, p99 {paced["p99_ms"]:.3f} ms')
+        verdict = 'meets' if rt['in_time_share'] >= 0.999 else 'misses'
         print(f'real time 1 kHz: {rt["samples"]} samples in {rt["wall_s"]:.2f} s '
               f'({rt["rate_hz"]:.1f} Hz); commands before the next sample '
-              f'{100 * rt["in_time_share"]:.3f} % (target >= 99.9 %); observed state-to-command '
-              f'latency p50 {rt["p50_ms"]:.3f} ms, p99 {rt["p99_ms"]:.3f} ms')
+              f'{100 * rt["in_time_share"]:.3f} % ({rt["missed"]} late, {rt["skipped"]} '
+              f'skipped; {verdict} the 99.9 % target); state-to-command round trip (joint '
+              f'state published -> command received, joint_sim) p50 '
+              f'{rt["round_trip_p50_ms"]:.3f} ms, p99 {rt["round_trip_p99_ms"]:.3f} ms, max '
+              f'{rt["round_trip_max_ms"]:.3f} ms')
         print('CPU per node: ' + ', '.join(f'{name} {pct:.0f} %'
                                            for name, pct in rt['cpu_pct'].items()))
     return 0
