@@ -109,6 +109,7 @@ class LatencyHistogram:
 
     def add(self, latency_ns: int) -> None:
         """Count one round trip."""
+        latency_ns = max(latency_ns, 0)
         self._counts[min(latency_ns // self.BIN_NS, self.BINS)] += 1
         self._n += 1
         if latency_ns > self._max_ns:
@@ -361,11 +362,15 @@ class JointSim(TableParameters, Node):
             wanted = int(self._values['wait_for_subscribers'])
         self._spin_for(executor, float(self._values['start_delay_s']))
 
-    def _wait_for_answer(self, executor: Executor, answers: int) -> bool:
+    def _wait_for_answer(self, executor: Executor) -> bool:
+        """Wait for the command of the sample just published; False after the timeout."""
         deadline = time.monotonic() + float(self._values['lockstep_timeout_s'])
-        while self._answers == answers and not self._reset_requested:
+        while self._answers < self._published and not self._reset_requested:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
+                # Give the sample up: its late command, should it come, answers nothing (it
+                # still replaces the held value), and the next sample waits for its own.
+                self._answers = self._published
                 return False
             executor.spin_once(timeout_sec=remaining)
         return True
@@ -379,9 +384,8 @@ class JointSim(TableParameters, Node):
                 self._apply_reset()
             if self._duration_reached():
                 return
-            answers = self._answers
             self._publish_sample(self._sim.step_index * self._dt_ns)
-            if not self._wait_for_answer(executor, answers):
+            if not self._wait_for_answer(executor):
                 self._missed += 1
                 self._event_diagnostic(
                     f'no command for sample {self._sim.step_index} within '
