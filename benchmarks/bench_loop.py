@@ -164,29 +164,34 @@ def role_main(role, executor_kind, count, raw=False, pace_s=0.0):
 
 
 def _paced_pings(executor, pub, msg, answers, count, pace_s):
-    """Send ``count`` pings on a deadline loop; return the on-time share and latencies."""
+    """
+    Send ``count`` pings on a deadline loop; return the on-time share and latencies.
+
+    Answers are matched to pings by order, as joint_sim matches commands to samples: the k-th
+    answer belongs to the k-th ping, so a late answer is never taken for the next ping's.
+    """
     import numpy as np
+    sent_s = []
     latencies = []
     missed = 0
+    base = answers[0]
+    matched = 0
     next_s = time.monotonic()
-    sent_s = None
-    answered = answers[0]
     for i in range(count + 1):
         while True:
             now_s = time.monotonic()
-            if sent_s is not None and answers[0] != answered:
-                latencies.append(now_s - sent_s)
-                sent_s, answered = None, answers[0]
+            while matched < min(answers[0] - base, len(sent_s)):
+                latencies.append(now_s - sent_s[matched])
+                matched += 1
             if now_s >= next_s:
                 break
             executor.spin_once(timeout_sec=next_s - now_s)
-        if sent_s is not None:
-            missed += 1                           # no answer before the next ping
-            answered = answers[0]
+        if matched < len(sent_s):
+            missed += 1                           # the last ping's answer has not arrived
         if i == count:
             break
         next_s += pace_s
-        sent_s = time.monotonic()
+        sent_s.append(time.monotonic())
         pub.publish(msg)
     lat_ms = 1e3 * np.asarray(latencies)
     return {'pings': count, 'missed': missed, 'in_time_share': 1.0 - missed / count,
