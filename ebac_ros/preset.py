@@ -137,8 +137,11 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                      read_only=True),
         'warn_margin_rad_s': ParamSpec(1.0, 'WARN when the stability margin is below this',
                                        0.0, 1e6),
+        'idle_priority': ParamSpec(True, 'Run the analysis thread at idle priority (Linux '
+                                   'SCHED_IDLE): it takes only CPU the control loop leaves',
+                                   read_only=True),
         'input_period_s': ParamSpec(0.005, 'Wall time between two takes of the queued '
-                                    'controller records (s); the queue holds 1000', 1e-4, 0.2),
+                                    'controller records (s); the queue holds 10,000', 1e-4, 0.2),
         **_MODEL,
     },
 }

@@ -14,10 +14,15 @@ Input: ``/ebac_controller/state`` alone, taken raw: only its stamp is read, and 
 that are published are deserialized, so following a 1 kHz loop costs little. The records are
 taken in batches, every ``input_period_s`` of wall time, from a subscription that belongs to a
 hidden helper node (``_dpm_monitor_input``) which no executor spins: DDS queues the records
-(keep_last 1000) and no thread of this process wakes per record. A wake-up per 1 kHz message
+(keep_last 10,000) and no thread of this process wakes per record. A wake-up per 1 kHz message
 cost the loop more than anything the monitor computes (bench_loop.py: lockstep 0.62 of the
 ping-pong with a callback per record, 0.69 in batches). A gap in the records' publication
-sequence numbers (the queue overflowed) is counted and shown on ``/diagnostics``. The link angle is
+sequence numbers (the queue overflowed) is counted and shown on ``/diagnostics``.
+
+``idle_priority`` (default true, Linux): the main thread, where the analysis runs, is put in
+the ``SCHED_IDLE`` class, so it only takes CPU the control loop leaves; the DDS threads keep
+their priority and queue every record. Over 10 s at 1 kHz real time this cut the samples whose
+command came late from 478-525 to 146-166 (bench_loop.py setup, same machine). The link angle is
 recovered from the record, x3 = y / K_p(e) (eq. (7): y = K_p(e) x3); over the paper run that x3
 agrees with the joint state's to a few 1e-15 relative, and the poles are bit-identical. Only a
 sample with K_p(e) = 0 (x3 not recoverable) needs ``/joint_states``: the monitor then subscribes
@@ -37,6 +42,7 @@ move without waiting for the next sample.
 
 from collections import OrderedDict
 import math
+import os
 import sys
 import time
 from typing import Any, Dict, List, Optional, Tuple
@@ -48,7 +54,8 @@ from ebac_ros.core.errors import EbacError
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.executor import spin
 from ebac_ros.nodes.params import check_parameters, declare_from_table, read_all, TableParameters
-from ebac_ros.nodes.qos import DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS, PARAMETER_EVENTS_QOS
+from ebac_ros.nodes.qos import (DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS, MONITOR_INPUT_QOS,
+                                PARAMETER_EVENTS_QOS)
 from ebac_ros.preset import build_controller, build_model, defaults, PARAMETERS
 from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 import rclpy
@@ -113,6 +120,8 @@ class DpmMonitor(TableParameters, Node):
             self.get_logger().info('stamps are sample stamps: /clock is not followed '
                                    '(use_sim_time ignored)')
 
+        if self._values['idle_priority']:
+            self._lower_priority()
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)
         self._dominant_pub = self.create_publisher(JointState, '~/dominant', DATA_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, '~/markers', MARKERS_QOS)
@@ -149,13 +158,23 @@ class DpmMonitor(TableParameters, Node):
             use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
         # Never called: the input node is not spun; _on_input_timer takes the queue.
         self._controller_state_sub = self._input_node.create_subscription(
-            JointState, f'{self._controller_node}/state', _not_spun, DATA_QOS, raw=True)
+            JointState, f'{self._controller_node}/state', _not_spun, MONITOR_INPUT_QOS, raw=True)
         self._last_sequence: Optional[int] = None
         self._lost = 0
         self._input_timer = self.create_timer(float(self._values['input_period_s']),
                                               self._on_input_timer, clock=self._steady)
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
+
+    def _lower_priority(self) -> None:
+        # pid 0 is the calling thread: the DDS threads, created earlier, keep theirs.
+        if not hasattr(os, 'sched_setscheduler') or not hasattr(os, 'SCHED_IDLE'):
+            self.get_logger().info('idle_priority: SCHED_IDLE is not available here')
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError as err:
+            self.get_logger().warning(f'idle_priority: could not enter SCHED_IDLE: {err}')
 
     # -- parameters of this node -----------------------------------------------------------
     def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:

@@ -31,6 +31,12 @@ COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
+#: The monitor's batched input (/ebac_controller/state): ten seconds of 1 kHz records, so a
+#: monitor whose main thread runs at idle priority loses nothing while the loop has the CPU.
+MONITOR_INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10 * DATA_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
 #: Simulated time (lockstep mode); compatible with rclpy's best-effort TimeSource subscription.
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
