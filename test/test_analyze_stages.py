@@ -15,7 +15,7 @@ from ebac_ros.tools.analysis.segments import COLUMNS, SegmentTracker  # noqa: E4
 from ebac_ros.tools.analysis.synthetic import config_text  # noqa: E402
 from ebac_ros.tools.analysis.traces import DecimatedTrace  # noqa: E402
 from ebac_ros.tools.analysis.windows import StampWindow  # noqa: E402
-from ebac_ros.wire.cdr_batch import string_cdr  # noqa: E402
+from ebac_ros.wire.cdr import pack_string  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -139,7 +139,7 @@ def test_iter_batches_yields_every_message_in_file_order(tmp_path):
 
 def _config(node, sequence, stamp_ns, **changes):
     values = dict(VALUES[node], **changes)
-    return string_cdr(config_text(node, sequence, stamp_ns, values))
+    return pack_string(config_text(node, sequence, stamp_ns, values))
 
 
 def test_config_tracker_follows_sequences_and_ignores_repeats():

@@ -21,6 +21,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 pytestmark = pytest.mark.node
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+NS_3 = 3_000_000_007
 
 
 def _joint_state(names, position, velocity=(), effort=(), frame_id='', stamp_ns=0):
@@ -112,6 +113,64 @@ def test_time_and_stamp():
     assert cdr.stamp_ns_of(serialize_message(_joint_state((), (), stamp_ns=42))) == 42
     with pytest.raises(ValueError):
         cdr.stamp_ns_of(b'\x00\x01')
+
+
+@pytest.mark.parametrize('endian', ['<', '>'])
+@pytest.mark.parametrize('names, position, velocity, effort, frame_id', SHAPES)
+def test_the_vectorised_path_equals_the_scalar_path(names, position, velocity, effort,
+                                                    frame_id, endian):
+    """pack_many/unpack_many and the layout read back from bytes, against pack and rosbags."""
+    layout = cdr.JointStateLayout(names, len(position), len(velocity), len(effort), frame_id,
+                                  endian)
+    k = 4
+    stamps = np.array([0, 1, NS_3, 2 ** 31 * 10 ** 9 - 1])
+    scale = np.arange(1, k + 1)[:, None]
+    arrays = [scale * np.array(a, dtype=float).reshape(1, -1) for a in (position, velocity,
+                                                                        effort)]
+    many = layout.pack_many(stamps, *arrays)
+    for i in range(k):
+        assert many[i] == layout.pack(int(stamps[i]), *(tuple(a[i]) for a in arrays))
+        msg = TYPESTORE.deserialize_cdr(many[i], 'sensor_msgs/msg/JointState')
+        assert list(msg.name) == list(names) and msg.header.frame_id == frame_id
+        assert msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec == stamps[i]
+    read = cdr.read_joint_state_layout(many[0])
+    assert (read.names, read.counts, read.frame_id, read.endian) == (
+        layout.names, layout.counts, layout.frame_id, endian)
+    rows = np.frombuffer(b''.join(many), dtype=np.uint8).reshape(k, -1)
+    assert layout.rows_match(rows).all()
+    stamp, *back = layout.unpack_many(rows)
+    np.testing.assert_array_equal(stamp, stamps)
+    for ours, theirs in zip(back, arrays):
+        np.testing.assert_array_equal(ours, theirs.reshape(k, -1))
+    changed = rows.copy()
+    changed[1, 12] ^= 1                   # a byte of frame_id's length: another shape
+    assert list(layout.rows_match(changed)) == [True, False, True, True]
+
+
+def test_layouts_read_from_bytes_refuse_what_is_not_the_message():
+    for bad in (b'', b'\x01\x01\x00\x00', b'\x00\x01\x00\x00\x01',
+                b'\x00\x01\x00\x00' + bytes(8) + b'\xff\x00\x00\x00'):
+        with pytest.raises(ValueError):
+            cdr.read_joint_state_layout(bad)
+    with pytest.raises(ValueError):
+        cdr.read_float64_layout(b'\x00\x01\x00\x00' + bytes(7))
+    msg = Float64MultiArray(data=[1.0, 2.0])
+    msg.layout.dim = [MultiArrayDimension(label='joints', size=2, stride=2)]
+    read = cdr.read_float64_multiarray_layout(serialize_message(msg))
+    assert read.n_data == 2 and read.unpack(serialize_message(msg)) == (1.0, 2.0)
+
+
+def test_string_and_restamp_against_rclpy():
+    from std_msgs.msg import String
+    for text in ('', 'a', 'node: /x\nsequence: 3\n', 'fünf'):
+        data = cdr.pack_string(text)
+        assert deserialize_message(data, String).data == text
+        assert cdr.unpack_string(serialize_message(String(data=text))) == text
+    with pytest.raises(ValueError):
+        cdr.unpack_string(b'\x00\x01\x00\x00\x09\x00\x00\x00abc')
+    data = serialize_message(_joint_state(('a',), (1.0,), stamp_ns=5))
+    moved = deserialize_message(cdr.restamp(data, 7_000_000_009), JointState)
+    assert conv.stamp_to_ns(moved.header.stamp) == 7_000_000_009 and list(moved.position) == [1.0]
 
 
 def test_layout_cache_most_recent_first_and_bounded():

@@ -11,12 +11,12 @@ used: no MCAP metadata, no ``/parameter_events``, no preset unless the user name
 
 from dataclasses import dataclass, field
 import math
-import struct
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 from ebac_ros.core import EbacParams, LoopModel
 from ebac_ros.core.errors import EbacError
 from ebac_ros.preset import build_controller, build_model, config_dir, load_preset, PARAMETERS
+from ebac_ros.wire import cdr
 from ebac_ros.wire import config as wire_config
 
 MODEL_NODE = 'joint_sim'
@@ -35,23 +35,13 @@ FROM_PRESET = 'preset (user choice)'
 MISSING = 'missing'
 
 
-def decode_string(data: bytes) -> str:
-    """Return the text of a raw std_msgs/String CDR message (either endianness)."""
-    if len(data) < 8 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError('not a CDR message')
-    (length,) = struct.unpack_from('<I' if data[1] else '>I', data, 4)
-    if length == 0 or 8 + length > len(data):
-        raise ValueError('string length runs past the message')
-    return bytes(data[8:8 + length - 1]).decode('utf-8')
-
-
 #: One configuration message, ``node`` the bare node name (``ebac_controller``).
 NodeConfig = wire_config.ConfigRecord
 
 
 def parse_config(data: bytes) -> NodeConfig:
     """Parse a raw ``~/config`` message; ValueError when it is not one."""
-    record = wire_config.parse_config(decode_string(data))
+    record = wire_config.parse_config(cdr.unpack_string(data))
     return NodeConfig(node=record.node.rstrip('/').rsplit('/', 1)[-1], sequence=record.sequence,
                       stamp_ns=record.stamp_ns,
                       parameters={str(k): v for k, v in record.parameters.items()})

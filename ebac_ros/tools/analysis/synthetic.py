@@ -16,7 +16,6 @@ quick to make.
 
 import math
 from pathlib import Path
-import struct
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ebac_ros.bag import BagWriter
@@ -27,13 +26,14 @@ from ebac_ros.tools.analysis.decode import DOMINANT_NAMES, JOINT_NAMES, STATE_NA
 from ebac_ros.wire import config as wire_config
 from ebac_ros.wire import qos as wire_qos
 from ebac_ros.wire import topics
-from ebac_ros.wire.cdr_batch import float64_multiarray_cdr, JointStateCdr, string_cdr
+from ebac_ros.wire.cdr import Float64MultiArrayLayout, JointStateLayout, pack_string, restamp
 import numpy as np
 
 NS = 1_000_000_000
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 STATE_COLUMNS = STATE_NAMES[:7]
 STRING = 'std_msgs/msg/String'
+_COMMAND = Float64MultiArrayLayout(1)   # one joint's effort command
 CONFIG_NODES = ('joint_sim', 'ebac_controller', 'dpm_monitor')
 
 
@@ -138,12 +138,12 @@ class RunBagWriter:
         self.commands = commands
         self.log_offset_ns = int(log_offset_ns)
         self.pole_model = pole_model
-        self._joint = JointStateCdr(JOINT_NAMES, (2, 2, 2))
-        self._state = JointStateCdr(STATE_NAMES, (len(STATE_NAMES), 0, 0))
+        self._joint = JointStateLayout(JOINT_NAMES, 2, 2, 2)
+        self._state = JointStateLayout(STATE_NAMES, len(STATE_NAMES), 0, 0)
         self.config: Dict[str, Dict[str, Any]] = {}
         self.sequence: Dict[str, int] = {}
-        self._dominant = JointStateCdr(DOMINANT_NAMES, (len(DOMINANT_NAMES), 0, 0))
-        self._poles: Dict[int, JointStateCdr] = {}
+        self._dominant = JointStateLayout(DOMINANT_NAMES, len(DOMINANT_NAMES), 0, 0)
+        self._poles: Dict[int, JointStateLayout] = {}
 
     def configure(self, values: Mapping[str, Mapping[str, Any]], log_ns: Optional[int] = None
                   ) -> None:
@@ -153,7 +153,7 @@ class RunBagWriter:
         self.sequence = dict.fromkeys(values, 0)
         for i, node in enumerate(values):
             self.writer.write(f'/{node}/config',
-                              string_cdr(config_text(node, 0, None, self.config[node])),
+                              pack_string(config_text(node, 0, None, self.config[node])),
                               log + i)
 
     def reconfigure(self, node: str, changed: Mapping[str, Any], stamp_ns: int,
@@ -161,7 +161,7 @@ class RunBagWriter:
         """Write ``node``'s next configuration, from sample ``stamp_ns`` on."""
         self.config[node].update(changed)
         self.sequence[node] += 1
-        self.writer.write(f'/{node}/config', string_cdr(config_text(
+        self.writer.write(f'/{node}/config', pack_string(config_text(
             node, self.sequence[node], stamp_ns, self.config[node])), log_ns)
 
     def pole_messages(self, run: Run, indices: np.ndarray) -> Tuple[List[bytes], List[bytes]]:
@@ -176,13 +176,13 @@ class RunBagWriter:
             k = len(report.poles)
             enc = self._poles.get(k)
             if enc is None:
-                enc = self._poles[k] = JointStateCdr([f'p{j}' for j in range(k)], (k, k, 0))
-            poles_msgs += enc.encode(np.array([stamp]), report.poles.real[None, :],
-                                     report.poles.imag[None, :])
+                enc = self._poles[k] = JointStateLayout([f'p{j}' for j in range(k)], k, k, 0)
+            poles_msgs.append(enc.pack(int(stamp), report.poles.real.tolist(),
+                                       report.poles.imag.tolist()))
             d = report.dominant
             dominant.append([d.zeta, d.wn_rad_s, d.bandwidth_rad_s, d.bandwidth_3db_rad_s,
                              report.margin_rad_s])
-        dom_msgs = self._dominant.encode(stamps, np.array(dominant).reshape(-1, 5))
+        dom_msgs = self._dominant.pack_many(stamps, np.array(dominant).reshape(-1, 5))
         return poles_msgs, dom_msgs
 
     def write_run(self, run: Run, time_offset_s: float = 0.0,
@@ -199,12 +199,12 @@ class RunBagWriter:
         n = len(run.t)
         stamps = np.round((run.t + time_offset_s) * NS).astype(np.int64)
         tau = np.zeros(n)
-        joint = self._joint.encode(stamps, np.column_stack([run.x[:, 0], run.x[:, 2]]),
-                                   np.column_stack([run.x[:, 1], run.x[:, 3]]),
-                                   np.column_stack([tau, tau]))
-        state = self._state.encode(stamps, np.column_stack(
+        joint = self._joint.pack_many(stamps, np.column_stack([run.x[:, 0], run.x[:, 2]]),
+                                      np.column_stack([run.x[:, 1], run.x[:, 3]]),
+                                      np.column_stack([tau, tau]))
+        state = self._state.pack_many(stamps, np.column_stack(
             [getattr(run, c) for c in STATE_COLUMNS] + [run.x[:, 2], run.x[:, 3]]))
-        commands = float64_multiarray_cdr(run.v[:, None]) if self.commands else None
+        commands = _COMMAND.pack_rows(run.v[:, None]) if self.commands else None
         mon: Dict[int, Tuple[bytes, bytes]] = {}
         if self.monitor_period_s is not None:
             if monitor is None:
@@ -212,8 +212,8 @@ class RunBagWriter:
                 monitor = (idx,) + self.pole_messages(run, idx)
             idx, poles_msgs, dom_msgs = monitor
             if time_offset_s:
-                poles_msgs = [_restamp(m, s) for m, s in zip(poles_msgs, stamps[idx])]
-                dom_msgs = [_restamp(m, s) for m, s in zip(dom_msgs, stamps[idx])]
+                poles_msgs = [restamp(m, s) for m, s in zip(poles_msgs, stamps[idx])]
+                dom_msgs = [restamp(m, s) for m, s in zip(dom_msgs, stamps[idx])]
             mon = {int(i): (p, d) for i, p, d in zip(idx, poles_msgs, dom_msgs)}
         pending = sorted(events)
         write = self.writer.write
@@ -234,11 +234,6 @@ class RunBagWriter:
     def close(self) -> None:
         """Finish the bag (summary, statistics, metadata)."""
         self.writer.close()
-
-
-def _restamp(data: bytes, stamp_ns: int) -> bytes:
-    sec, nanosec = divmod(int(stamp_ns), NS)
-    return data[:4] + struct.pack('<iI', sec, nanosec) + data[12:]
 
 
 def periodic_bag(path: Any, duration_s: float, step_every_s: float = 2.0,
