@@ -14,7 +14,6 @@ from ebac_ros.core.errors import EbacValueError, require_finite, require_positiv
 import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
-import scipy.signal
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -59,6 +58,7 @@ def _series(first: StateSpace, second: StateSpace) -> StateSpace:
 
 
 def _section(num: FloatArray, den: FloatArray) -> StateSpace:
+    import scipy.signal    # here: it takes most of a second to import; the presets never need it
     a, b, c, d = scipy.signal.tf2ss(num, den)
     return (np.atleast_2d(a).astype(float), np.ravel(b).astype(float),
             np.ravel(c).astype(float), float(np.ravel(d)[0]) if np.size(d) else 0.0)

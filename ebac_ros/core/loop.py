@@ -20,7 +20,6 @@ from ebac_ros.core.plant import FlexibleJointPlant
 import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
-import scipy.signal
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -231,6 +230,7 @@ class LoopModel:
         num, den = self.ideal_polynomials(1.0)
         if len(den) - len(num) < 2:
             raise EbacValueError('drive', 'the ideal loop v -> x3 needs relative degree >= 2')
+        import scipy.signal    # here: the package takes a second to import (see drive.py)
         a_v, b_v, c_v, _ = scipy.signal.tf2ss(num, den)
         a_v = np.atleast_2d(a_v).astype(float)
         b_v = np.ravel(b_v).astype(float)
