@@ -4,13 +4,16 @@ Benchmark the stability guard: its cost per judged set, and the 1 kHz loop while
 1. Cost. The guard judges a set with one batch of frozen-pole eigenvalue problems over its
    error grid (``ebac_ros.core.guard``). Baseline, measured in the same run: one call of
    ``analyze_poles`` (the monitor's work per published sample). Printed: the medians and their
-   ratio, for the paper and the physical preset, and the guard's cost in 1 kHz sample periods.
+   ratio, for the paper and the physical preset, the guard's cost in 1 kHz sample periods, and
+   the round trip of a judgement by the controller's worker process (what a set waits).
 2. The loop. The launch file's real-time session (composed loop, monitor, no recorder) for
    ``--seconds``; a client sends ``SetParameters`` of k_pf (alternating two safe values, so
    each is judged and accepted) every ``--set-period-s``. Baselines, run just before: the same
    session without sets, and with the same sets but the guard off (what a set costs anyway).
-   Printed: the share of samples whose command came back in time in each, and the ratios
-   (1.0 = the sets cost the loop nothing).
+   Each session with sets starts with one set before its run: the guard off, or a judged set
+   that starts the controller's guard worker (a one-off, not a per-set cost). Printed: the
+   share of samples whose command came back in time in each, and the ratios (1.0 = the sets
+   cost the loop nothing; guard on / guard off = 1.0: the judgement costs it nothing).
 
 Every process is started in its own session and stopped by pid. Load moves every number:
 compare only within one run.
@@ -43,9 +46,10 @@ def _median_s(fn, reps):
 
 
 def guard_cost(preset):
-    """Return (guard median s, analyze_poles median s) for a preset's gains and model."""
+    """Return the medians (guard, analyze_poles, guard by the worker) in s for a preset."""
     from ebac_ros.core import analyze_poles
-    from ebac_ros.nodes.ebac_controller import guard_finding
+    from ebac_ros.nodes.ebac_controller import guard_finding, guard_inputs
+    from ebac_ros.nodes.guard_worker import GuardWorker
     from ebac_ros.preset import build_model, load_preset
     values = load_preset(preset)
     model = build_model(values['joint_sim'])
@@ -54,7 +58,14 @@ def guard_cost(preset):
     guard_s = _median_s(lambda: guard_finding(model, controller), 50)
     k_p, k_v = float(controller['k_pf']), float(controller['k_vf'])
     poles_s = _median_s(lambda: analyze_poles(model, k_p, k_v, 0.01), 200)
-    return guard_s, poles_s
+    worker = GuardWorker(print)
+    try:
+        inputs = guard_inputs(controller)
+        worker.judge(model, *inputs)                     # starts it
+        worker_s = _median_s(lambda: worker.judge(model, *inputs), 50)
+    finally:
+        worker.close()
+    return guard_s, poles_s, worker_s
 
 
 def session_with_sets(seconds, set_period_s, guard=True, loop_priority=0):
@@ -78,8 +89,12 @@ def session_with_sets(seconds, set_period_s, guard=True, loop_priority=0):
             procs, loop_name = bench_loop._session_procs(
                 'realtime', seconds, 'composed', False, out_dir, env, sim_log,
                 {'loop_priority': loop_priority})
-            if not guard:
-                _set_until_done(executor, client, Parameter('stability_guard', value=False))
+            # One set before the run in both variants: the guard off, or a judged set that
+            # starts the controller's guard worker (its start is not a per-set cost).
+            warm_up = Parameter('stability_guard', value=False) if not guard else \
+                Parameter('k_pf', value=70.0)
+            if set_period_s > 0:
+                _set_until_done(executor, client, warm_up)
             sim = procs[loop_name]
             deadline = time.monotonic() + seconds + 60.0
             bench_loop._wait_first_sample(sim, sim_log, deadline)
@@ -114,16 +129,19 @@ def session_with_sets(seconds, set_period_s, guard=True, loop_priority=0):
 
 
 def _set_until_done(executor, client, param, timeout_s=30.0):
-    """Send one SetParameters request once the service is up; return its result."""
+    """Send a SetParameters request until it succeeds (the guard refuses until its model came)."""
     from rcl_interfaces.srv import SetParameters
     end = time.monotonic() + timeout_s
-    while not client.service_is_ready() and time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
-    future = client.call_async(SetParameters.Request(parameters=[param.to_parameter_msg()]))
-    executor.spin_until_future_complete(future, timeout_sec=max(end - time.monotonic(), 0.1))
-    if not future.done() or not future.result().results[0].successful:
-        raise RuntimeError(f'could not set {param.name}')
-    return future.result()
+    while time.monotonic() < end:
+        if not client.service_is_ready():
+            executor.spin_once(timeout_sec=0.05)
+            continue
+        future = client.call_async(SetParameters.Request(parameters=[param.to_parameter_msg()]))
+        executor.spin_until_future_complete(future, timeout_sec=max(end - time.monotonic(), 0.1))
+        if future.done() and future.result().results[0].successful:
+            return future.result()
+        executor.spin_once(timeout_sec=0.1)
+    raise RuntimeError(f'could not set {param.name}')
 
 
 def main(argv=None):
@@ -137,19 +155,22 @@ def main(argv=None):
     args = parser.parse_args(argv)
     print('== guard cost per judged set (baseline: one analyze_poles call)', flush=True)
     for preset in ('paper', 'physical'):
-        guard_s, poles_s = guard_cost(preset)
+        guard_s, poles_s, worker_s = guard_cost(preset)
         print(f'  {preset:8s}: guard {guard_s * 1e3:.2f} ms, analyze_poles {poles_s * 1e3:.3f} '
-              f'ms, ratio {guard_s / poles_s:.1f}; {guard_s / 1e-3:.1f} sample periods at 1 kHz')
+              f'ms, ratio {guard_s / poles_s:.1f}; {guard_s / 1e-3:.1f} sample periods at 1 kHz; '
+              f'by the worker process (round trip) {worker_s * 1e3:.2f} ms')
     print(f'== real-time composed loop, {args.seconds:g} s, loop_priority {args.loop_priority}, '
           f'k_pf set every {args.set_period_s:g} s (baselines: no sets; sets, guard off)')
     for rep in range(args.reps):
         prio = args.loop_priority
         base, _, _ = session_with_sets(args.seconds, 0.0, loop_priority=prio)
-        unjudged, _, _ = session_with_sets(args.seconds, args.set_period_s, False, prio)
+        unjudged, unjudged_sets, _ = session_with_sets(args.seconds, args.set_period_s, False,
+                                                       prio)
         judged, accepted, refused = session_with_sets(args.seconds, args.set_period_s,
                                                       loop_priority=prio)
         print(f'  rep {rep + 1}: on time {100 * base:.2f} % without sets, '
-              f'{100 * unjudged:.2f} % with sets and the guard off, {100 * judged:.2f} % with '
+              f'{100 * unjudged:.2f} % with {unjudged_sets} sets and the guard off, '
+              f'{100 * judged:.2f} % with '
               f'{accepted} judged sets ({refused} failed); ratio to no sets: guard off '
               f'{unjudged / max(base, 1e-9):.4f}, guard on {judged / max(base, 1e-9):.4f}')
     return 0

@@ -7,7 +7,9 @@ python-control.
 """
 
 import math
+import os
 import re
+import time
 
 import control
 from ebac_ros.core import evaluate
@@ -60,7 +62,8 @@ class Services:
         request = srv.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                           for k, v in values.items()])
         future = client.call_async(request)
-        assert self.h.spin_until(future.done), 'no answer from the service'
+        # the first judged set starts the guard's worker process (about a second)
+        assert self.h.spin_until(future.done, 30.0), 'no answer from the service'
         return future.result()
 
     def set_parameters(self, **values):
@@ -158,3 +161,21 @@ def test_without_a_model_the_guard_refuses_and_says_why(context):
         assert services.set_parameters(k_pf=80.0)[0].successful
     finally:
         h.close()
+
+
+def test_sets_are_judged_by_a_worker_process_that_ends_with_the_node(context):
+    h = Harness(context)
+    try:
+        services = Services(h)
+        results = services.set_parameters(**COMBINATION)
+        assert len(results) == 2 and all(not r.successful and 'refused by the stability guard'
+                                         in r.reason for r in results)
+        pid = h.controller._guard_worker.pid
+        assert pid is not None and pid != os.getpid()
+        assert 'guard_worker' in open(f'/proc/{pid}/cmdline').read()
+    finally:
+        h.close()
+    end = time.monotonic() + 2.0
+    while os.path.exists(f'/proc/{pid}') and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not os.path.exists(f'/proc/{pid}'), 'the worker outlived the node'

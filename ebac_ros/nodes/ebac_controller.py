@@ -2,13 +2,13 @@
 The E-BAC controller: node ``/ebac_controller``.
 
 One :func:`ebac_ros.core.evaluate_sample` per joint state (eqs. 6-11), then the command,
-``~/state`` (e, k_p, k_v, u, v, r, y, x3, x4) and the latched ``~/config``.
-
-Parameter sets are validated in the on-set callback (``'<param>: <why>'``, nothing changes) and
-swapped in as one object by the post-set callback, so a change applies from the next sample.
-The stability guard (:mod:`ebac_ros.core.guard`) refuses gains whose frozen-time poles leave the
-left half plane; its model is the ``model_node``'s ``~/config`` record. ``feedback_joints``
-pairs a feedback joint with each entry of ``joints``: one E-BAC per pair, same gains.
+``~/state`` (e, k_p, k_v, u, v, r, y, x3, x4) and the latched ``~/config``. Parameter sets
+are validated in the on-set callback (``'<param>: <why>'``, nothing changes) and swapped in
+as one object by the post-set callback, so a change applies from the next sample. The
+stability guard (:mod:`ebac_ros.core.guard`) refuses gains whose frozen-time poles leave the
+left half plane; its model is the ``model_node``'s ``~/config`` record, and a set is judged in
+a worker process (:mod:`ebac_ros.nodes.guard_worker`) so that it never holds the loop.
+``feedback_joints`` pairs a feedback joint with each entry of ``joints``: one E-BAC per pair.
 
 Faults never stop the node: a malformed or stale joint state gets the safe command 0.0 and a
 diagnostic, an error equation without a real root the fixed-gain law for that sample.
@@ -27,6 +27,7 @@ from ebac_ros.core.errors import EbacError, EbacValueError
 from ebac_ros.core.guard import find_unstable_point, GuardFinding
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
+from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.param_thread import ParameterThread
 from ebac_ros.nodes.params import (check_parameters, ConfigPublisher, merged_values, read_all,
                                    TableParameters)
@@ -69,12 +70,17 @@ class ControllerConfig:
     record_body: str = ''
 
 
-def guard_finding(model: LoopModel, values: Any) -> Optional[GuardFinding]:
-    """Return where the gains of ``values`` put a pole on or right of the axis, or None."""
+def guard_inputs(values: Any) -> Tuple[EbacParams, float, float]:
+    """Return the gains, the reference and the error range E the guard judges ``values`` at."""
     reference = float(values['step_final'])
     error_range = float(values['guard_error_range']) or abs(
         reference - float(values['step_initial']))
-    return find_unstable_point(model, build_controller(values), reference, error_range)
+    return build_controller(values), reference, error_range
+
+
+def guard_finding(model: LoopModel, values: Any) -> Optional[GuardFinding]:
+    """Return where the gains of ``values`` put a pole on or right of the axis, or None."""
+    return find_unstable_point(model, *guard_inputs(values))
 
 
 def feedback_joints(values: Any) -> Tuple[str, ...]:
@@ -143,6 +149,7 @@ class EbacController(TableParameters, Node):
         self._model_topic = config_topic(full_node_name(self.get_namespace(),
                                                         str(self._values['model_node'])))
         self._guard_refusals = 0
+        self._guard_worker = GuardWorker(self.get_logger().warning)
         self._model_sub = self.create_subscription(
             String, self._model_topic, shutdown_safe(self, self._on_model_config), CONFIG_QOS)
         # On the node clock: under use_sim_time, staleness is measured in sim time, so a
@@ -241,7 +248,7 @@ class EbacController(TableParameters, Node):
                       f'{self._model_topic} record); set stability_guard to false to set '
                       'gains unjudged')
         else:
-            finding = guard_finding(self._model, values)
+            finding = self._guard_worker.judge(self._model, *guard_inputs(values))
             if finding is None:
                 return None
             reason = f'{label}: refused by the stability guard: {finding.describe()}'
@@ -252,6 +259,7 @@ class EbacController(TableParameters, Node):
     def destroy_node(self) -> None:
         """Stop the parameter thread; let readers acknowledge the last commands and states."""
         self._parameter_thread.close()
+        self._guard_worker.close()
         flush_publishers(self, [self._command_pub, self._state_pub])
         super().destroy_node()
 
@@ -264,6 +272,7 @@ class EbacController(TableParameters, Node):
             return
         self._model = model
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
+        # Once, on the loop's executor thread: judged here (2.5 ms), not by the worker (its start).
         finding = guard_finding(model, self._values) if self._values['stability_guard'] \
             else None
         if finding is not None:

@@ -1,0 +1,149 @@
+"""
+The stability guard's judgement in a process of its own, so that a judged set never holds the loop.
+
+The controller's on-set callback sends the loop model and the candidate gains to the worker and
+waits for the finding (:func:`ebac_ros.core.guard.find_unstable_point`); waiting releases the
+GIL, so the loop thread runs through the judgement. The worker starts at the first judgement,
+in a session of its own (a terminal's SIGINT is for the nodes), imports no ROS, and ends when
+its stdin closes: when the controller closes it or ends, however it ends. When it cannot be
+started, dies or does not answer in time, the guard judges in-process and logs that once.
+Frames on the pipes: a 4-byte little-endian length, then a pickle.
+"""
+
+import os
+from pathlib import Path
+import pickle
+import select
+import signal
+import struct
+import subprocess
+import sys
+import threading
+from typing import Any, BinaryIO, Callable, Optional
+
+from ebac_ros.core.ebac import EbacParams
+from ebac_ros.core.guard import find_unstable_point, GuardFinding
+from ebac_ros.core.loop import LoopModel
+
+#: How long a judgement may take in the worker before the guard judges in-process (s); the
+#: first one includes the worker's start (Python, numpy, the core: 0.3-2 s on this machine).
+REPLY_TIMEOUT_S = 5.0
+FIRST_REPLY_TIMEOUT_S = 30.0
+_LENGTH = struct.Struct('<I')
+
+
+class GuardWorker:
+    """
+    The worker process of one controller; :meth:`judge` is safe from any thread.
+
+    ``log`` receives one line when the worker cannot be used (the judgement then runs here).
+    """
+
+    def __init__(self, log: Callable[[str], None]) -> None:
+        self._log = log
+        self._lock = threading.Lock()
+        self._process: Optional[subprocess.Popen] = None
+        self._failed = False
+
+    def judge(self, model: LoopModel, params: EbacParams, reference: float,
+              error_range: float) -> Optional[GuardFinding]:
+        """Return :func:`find_unstable_point` of the arguments, computed by the worker."""
+        request = (model, params, float(reference), float(error_range))
+        with self._lock:
+            reply = None if self._failed else self._ask(request)
+        if reply is None or reply[0] != 'ok':
+            return find_unstable_point(*request)    # raises what the worker could not say
+        return reply[1]
+
+    @property
+    def pid(self) -> Optional[int]:
+        """Return the worker's pid while it runs, else None."""
+        process = self._process
+        return process.pid if process is not None and process.poll() is None else None
+
+    def close(self) -> None:
+        """End the worker (its stdin closes; killed if it has not ended within 1 s)."""
+        with self._lock:
+            self._failed = True
+            self._stop()
+
+    def _ask(self, request: Any) -> Optional[Any]:
+        try:
+            timeout_s = REPLY_TIMEOUT_S
+            if self._process is None:
+                self._process = _start()
+                timeout_s = FIRST_REPLY_TIMEOUT_S
+            _write_frame(self._process.stdin, request)
+            return _read_frame(self._process.stdout.fileno(), timeout_s)
+        except (OSError, EOFError, TimeoutError, pickle.PickleError) as err:
+            self._log(f'stability guard: judging in-process from now on ({err})')
+            self._failed = True
+            self._stop()
+            return None
+
+    def _stop(self) -> None:
+        process, self._process = self._process, None
+        if process is None:
+            return
+        for stream in (process.stdin, process.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
+        try:
+            process.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def _start() -> subprocess.Popen:
+    root = str(Path(__file__).resolve().parents[2])    # the folder that holds ebac_ros/
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (root, env.get('PYTHONPATH', '')) if p)
+    return subprocess.Popen([sys.executable, '-m', 'ebac_ros.nodes.guard_worker'],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                            start_new_session=True, close_fds=True)
+
+
+def _write_frame(stream: BinaryIO, value: Any) -> None:
+    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_LENGTH.pack(len(data)) + data)
+    stream.flush()
+
+
+def _read_exactly(fd: int, size: int, timeout_s: Optional[float]) -> bytes:
+    chunks, need = [], size
+    while need:
+        if timeout_s is not None and not select.select([fd], [], [], timeout_s)[0]:
+            raise TimeoutError(f'no answer in {timeout_s:g} s')
+        chunk = os.read(fd, need)
+        if not chunk:
+            raise EOFError('the worker ended')
+        chunks.append(chunk)
+        need -= len(chunk)
+    return b''.join(chunks)
+
+
+def _read_frame(fd: int, timeout_s: Optional[float]) -> Any:
+    (size,) = _LENGTH.unpack(_read_exactly(fd, _LENGTH.size, timeout_s))
+    return pickle.loads(_read_exactly(fd, size, timeout_s))
+
+
+def serve(stdin: int, stdout: BinaryIO) -> None:
+    """Answer requests until ``stdin`` closes: ('ok', finding) or ('error', what went wrong)."""
+    while True:
+        try:
+            request = _read_frame(stdin, None)
+        except EOFError:
+            return
+        try:
+            reply = ('ok', find_unstable_point(*request))
+        except Exception as err:    # the controller judges it again, and raises it there
+            reply = ('error', f'{type(err).__name__}: {err}')
+        _write_frame(stdout, reply)
+
+
+if __name__ == '__main__':
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    serve(sys.stdin.fileno(), sys.stdout.buffer)
