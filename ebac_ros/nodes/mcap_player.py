@@ -178,6 +178,10 @@ class McapPlayer(Node):
         first_ns: Optional[int] = None
         start = time.monotonic()
         period_s = 1.0 / self._clock_hz if self._clock_hz else math.inf
+        # Clock ticks are counted, not summed: start + tick * period, so that neither the tick
+        # times nor the bag times drift by float rounding (monotonic() is large after an uptime
+        # of hours: 0.005 s added to 3e4 s a hundred times is off by about 1e-10 s).
+        tick = 0
         next_clock = start
         count = 0
         for log_time_ns, topic, data in self._messages():
@@ -188,8 +192,9 @@ class McapPlayer(Node):
             while True:
                 now = time.monotonic()
                 if self._clock_pub is not None and next_clock <= min(due, now):
-                    self._publish_clock(first_ns, start, next_clock)
-                    next_clock += period_s
+                    self._publish_clock(first_ns, tick)
+                    tick += 1
+                    next_clock = start + tick * period_s
                     continue
                 wait = min(due, next_clock) - now
                 if wait <= 0.0 and due <= now:
@@ -203,9 +208,10 @@ class McapPlayer(Node):
             count += 1
         return count
 
-    def _publish_clock(self, first_ns: int, start: float, at: float) -> None:
+    def _publish_clock(self, first_ns: int, tick: int) -> None:
+        """Publish the bag time of clock tick ``tick``: ``tick * rate / HZ`` s after the first."""
         stamp = Clock()
-        bag_ns = first_ns + int(round((at - start) * self._rate * 1e9))
+        bag_ns = first_ns + int(round(tick * self._rate * 1e9 / self._clock_hz))
         stamp.clock.sec, stamp.clock.nanosec = divmod(bag_ns, 1_000_000_000)
         assert self._clock_pub is not None
         self._clock_pub.publish(stamp)
