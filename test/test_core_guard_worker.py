@@ -49,12 +49,15 @@ def test_the_worker_finds_what_the_guard_finds_in_process_and_ends_when_closed()
     lines = []
     worker = GuardWorker(lines.append)
     try:
-        assert worker.pid is None                          # started by the first judgement
+        assert worker.pid is None                          # started by start() or a judgement
         assert worker.judge(MODEL, SAFE, 1.0, 1.0) is None
         pid = worker.pid
         assert pid is not None and pid != os.getpid()
         assert 'ebac_ros.nodes.guard_worker' in Path(f'/proc/{pid}/cmdline').read_text()
         assert os.getsid(pid) != os.getsid(0)              # a terminal's SIGINT is not for it
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0) + 10
+        worker.start()                                     # running: nothing new
+        assert worker.pid == pid
         found = worker.judge(MODEL, UNSAFE, 1.0, 1.0)
         assert found is not None and found == find_unstable_point(MODEL, UNSAFE, 1.0, 1.0)
         assert found.pole.real > 0.0

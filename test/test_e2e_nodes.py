@@ -16,6 +16,7 @@ from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.executor import make_executor
 from ebac_ros.nodes.qos import COMMAND_QOS, DATA_QOS
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
+from ebac_ros.wire import cdr
 import numpy as np
 import procutil
 import pytest
@@ -208,6 +209,12 @@ def test_a_gain_change_takes_effect_within_one_sample_and_bad_values_are_refused
         values = _future(listener, client.get_parameters(['k_pf', 'alpha', 'k_vf'])).values
         checked_at = len(states_raw)
         assert listener.spin_until(lambda: len(states_raw) >= checked_at + 50, 30.0, procs)
+        # The monitor runs behind the loop on a loaded machine: wait for its poles of the
+        # samples just checked (it reports one sample in ten).
+        last_ns = cdr.stamp_ns_of(states_raw[checked_at + 49])
+        poles_raw = listener.raw['/dpm_monitor/poles']
+        assert listener.spin_until(lambda: poles_raw and cdr.stamp_ns_of(poles_raw[-1])
+                                   >= last_ns - 20 * MS, 30.0, procs), 'the monitor fell behind'
     finally:
         stop_all(procs)
         listener.close()

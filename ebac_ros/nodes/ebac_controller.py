@@ -150,6 +150,8 @@ class EbacController(TableParameters, Node):
                                                         str(self._values['model_node'])))
         self._guard_refusals = 0
         self._guard_worker = GuardWorker(self.get_logger().warning)
+        if self._values['stability_guard']:
+            self._guard_worker.start()      # its imports run while the session starts
         self._model_sub = self.create_subscription(
             String, self._model_topic, shutdown_safe(self, self._on_model_config), CONFIG_QOS)
         # On the node clock: under use_sim_time, staleness is measured in sim time, so a

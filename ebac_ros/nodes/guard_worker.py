@@ -3,9 +3,10 @@ The stability guard's judgement in a process of its own, so that a judged set ne
 
 The controller's on-set callback sends the loop model and the candidate gains to the worker and
 waits for the finding (:func:`ebac_ros.core.guard.find_unstable_point`); waiting releases the
-GIL, so the loop thread runs through the judgement. The worker starts at the first judgement,
-in a session of its own (a terminal's SIGINT is for the nodes), imports no ROS, and ends when
-its stdin closes: when the controller closes it or ends, however it ends. When it cannot be
+GIL, so the loop thread runs through the judgement. The controller starts the worker with
+itself (its imports take about a second of CPU, at nice 10 so that they yield to the loop), in
+a session of its own (a terminal's SIGINT is for the nodes); it imports no ROS and ends when its
+stdin closes: when the controller closes it or ends, however it ends. When it cannot be
 started, dies or does not answer in time, the guard judges in-process and logs that once.
 Frames on the pipes: a 4-byte little-endian length, then a pickle.
 """
@@ -14,7 +15,6 @@ import os
 from pathlib import Path
 import pickle
 import select
-import signal
 import struct
 import subprocess
 import sys
@@ -26,9 +26,11 @@ from ebac_ros.core.guard import find_unstable_point, GuardFinding
 from ebac_ros.core.loop import LoopModel
 
 #: How long a judgement may take in the worker before the guard judges in-process (s); the
-#: first one includes the worker's start (Python, numpy, the core: 0.3-2 s on this machine).
+#: first one may include the worker's start (Python, numpy, the core: 1-2 s of CPU here).
 REPLY_TIMEOUT_S = 5.0
 FIRST_REPLY_TIMEOUT_S = 30.0
+#: The worker's nice increment: its start and its judgements yield to the loop and the monitor.
+NICE = 10
 _LENGTH = struct.Struct('<I')
 
 
@@ -44,6 +46,7 @@ class GuardWorker:
         self._lock = threading.Lock()
         self._process: Optional[subprocess.Popen] = None
         self._failed = False
+        self._fresh = False     # started, no answer yet: its imports may still be running
 
     def judge(self, model: LoopModel, params: EbacParams, reference: float,
               error_range: float) -> Optional[GuardFinding]:
@@ -54,6 +57,17 @@ class GuardWorker:
         if reply is None or reply[0] != 'ok':
             return find_unstable_point(*request)    # raises what the worker could not say
         return reply[1]
+
+    def start(self) -> None:
+        """Start the worker now (it imports while the caller goes on), unless it runs."""
+        with self._lock:
+            if self._process is None and not self._failed:
+                try:
+                    self._process = _start()
+                    self._fresh = True
+                except OSError as err:
+                    self._log(f'stability guard: judging in-process ({err})')
+                    self._failed = True
 
     @property
     def pid(self) -> Optional[int]:
@@ -69,12 +83,14 @@ class GuardWorker:
 
     def _ask(self, request: Any) -> Optional[Any]:
         try:
-            timeout_s = REPLY_TIMEOUT_S
             if self._process is None:
                 self._process = _start()
-                timeout_s = FIRST_REPLY_TIMEOUT_S
+                self._fresh = True
+            timeout_s = FIRST_REPLY_TIMEOUT_S if self._fresh else REPLY_TIMEOUT_S
             _write_frame(self._process.stdin, request)
-            return _read_frame(self._process.stdout.fileno(), timeout_s)
+            reply = _read_frame(self._process.stdout.fileno(), timeout_s)
+            self._fresh = False
+            return reply
         except (OSError, EOFError, TimeoutError, pickle.PickleError) as err:
             self._log(f'stability guard: judging in-process from now on ({err})')
             self._failed = True
@@ -97,11 +113,17 @@ class GuardWorker:
             process.wait()
 
 
+#: The worker's command: lower its priority and ignore SIGINT before it imports anything heavy.
+_MAIN = ('import os, signal; signal.signal(signal.SIGINT, signal.SIG_IGN); '
+         f'os.nice({NICE}); '
+         'from ebac_ros.nodes.guard_worker import main; main()')
+
+
 def _start() -> subprocess.Popen:
     root = str(Path(__file__).resolve().parents[2])    # the folder that holds ebac_ros/
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(p for p in (root, env.get('PYTHONPATH', '')) if p)
-    return subprocess.Popen([sys.executable, '-m', 'ebac_ros.nodes.guard_worker'],
+    return subprocess.Popen([sys.executable, '-c', _MAIN],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                             start_new_session=True, close_fds=True)
 
@@ -144,6 +166,6 @@ def serve(stdin: int, stdout: BinaryIO) -> None:
         _write_frame(stdout, reply)
 
 
-if __name__ == '__main__':
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def main() -> None:
+    """Serve the controller on stdin and stdout (see :data:`_MAIN`)."""
     serve(sys.stdin.fileno(), sys.stdout.buffer)
