@@ -83,6 +83,10 @@ def _run_to_the_end(plan, env, tmp_path, samples):
     add_listener(plan, ('/joint_states', '/ebac_controller/state'))
     procs = _start(plan, env, tmp_path)
     try:
+        assert probe.spin_until(lambda: probe.joint, 60.0)
+        probe.subscribers = {topic: sorted(i.node_name for i in
+                                           probe.node.get_subscriptions_info_by_topic(topic))
+                             for topic in ('/joint_states', '/effort_controller/commands')}
         assert probe.spin_until(lambda: procs['ebac_loop'].poll() is not None, 120.0)
         assert procs['ebac_loop'].returncode == 0
         assert probe.spin_until(lambda: len(probe.joint) >= samples, 10.0)
@@ -112,6 +116,10 @@ def test_composed_lockstep_equals_the_core_sampled_simulation(ros_env, tmp_path,
     assert stamps == [k * MS for k in range(1001)]
     x = np.array([conv.joint_state_to_arrays(m).plant_state() for m in probe.joint])
     np.testing.assert_allclose(x, run.x, rtol=0, atol=1e-12)
+    # The hand-over is a call: neither node of the loop subscribes to the other's topic.
+    assert 'loop_probe' in probe.subscribers['/joint_states'], probe.subscribers
+    assert 'ebac_controller' not in probe.subscribers['/joint_states'], probe.subscribers
+    assert 'joint_sim' not in probe.subscribers['/effort_controller/commands'], probe.subscribers
 
 
 def test_composed_lockstep_of_three_joints_equals_the_core_for_every_joint(ros_env, tmp_path):

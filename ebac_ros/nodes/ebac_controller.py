@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import math
 import sys
 import time
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import EbacParams, evaluate_sample_or_fixed, LoopModel, StepProfile
@@ -135,9 +135,11 @@ class EbacController(TableParameters, Node):
         # Bytes in and out on the loop's topics (conversions: the CDR layouts and why).
         # One E-BAC (the contract's single joint) or one per feedback joint, each its own path.
         on_joint_state = self._on_joint_state if len(feedback) == 1 else self._on_joint_states
-        self._joint_state_sub = self.create_subscription(
-            JointState, topics.JOINT_STATES, shutdown_safe(self, on_joint_state), DATA_QOS,
-            raw=True)
+        self._sample_callback = shutdown_safe(self, on_joint_state)
+        self._joint_state_sub: Optional[Any] = self.create_subscription(
+            JointState, topics.JOINT_STATES, self._sample_callback, DATA_QOS, raw=True)
+        # The composed loop takes each command back by a call too (send_commands_to).
+        self._command_sink: Optional[Callable[[bytes], Any]] = None
         self._feedback_reader = conv.FeedbackReader(self._feedback_joint)
         self._feedbacks_reader = conv.FeedbacksReader(feedback)
         self._reference_sub = self.create_subscription(
@@ -366,13 +368,34 @@ class EbacController(TableParameters, Node):
             return
         if fixed_any:
             self._fixed_gains_used(stamp_ns)
-        self._command_pub.publish(conv.command_bytes([float(out.v) for out in outputs]))
+        self._send_command(conv.command_bytes([float(out.v) for out in outputs]))
         self._state_pub.publish(
             conv.control_output_to_state_bytes(outputs[0], stamp_ns, x3s[0], x4s[0]))
         self._samples += 1
 
     def _publish_command(self, v: float, n_joints: int) -> None:
-        self._command_pub.publish(conv.command_bytes(_command_values(v, n_joints)))
+        self._send_command(conv.command_bytes(_command_values(v, n_joints)))
+
+    def _send_command(self, data: bytes) -> None:
+        self._command_pub.publish(data)
+        if self._command_sink is not None:
+            self._command_sink(data)
+
+    def take_samples_directly(self) -> Callable[[bytes], None]:
+        """
+        Stop subscribing to /joint_states; return the callable that takes them instead.
+
+        The composed loop hands each joint state over by a call on its loop thread; the
+        command goes back through :meth:`send_commands_to` (and is still published).
+        """
+        if self._joint_state_sub is not None:
+            self.destroy_subscription(self._joint_state_sub)
+            self._joint_state_sub = None
+        return self._sample_callback
+
+    def send_commands_to(self, sink: Callable[[bytes], Any]) -> None:
+        """Hand every command to ``sink`` by a call as well as publishing it."""
+        self._command_sink = sink
 
     def _publish_safe(self) -> None:
         self._publish_command(0.0, self._config.n_joints)

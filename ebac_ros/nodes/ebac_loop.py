@@ -3,11 +3,12 @@ The loop in one process: nodes ``/joint_sim`` and ``/ebac_controller`` on one ex
 
 As ros2_control runs the hardware interface and its controllers in one process on one loop
 thread, this process runs the simulated joint and the controller as the same two nodes (same
-names, topics, parameters and services: ``ros2 param set /ebac_controller k_pf 80.0`` works
-unchanged). Their messages still cross DDS (a recorder, the monitor or ``ros2 topic echo`` see
-them), but a joint state and its command are delivered within the process and the
-controller's callback runs on joint_sim's loop thread, between two samples: a sample needs no
-hand-over to another thread. The monitor and the recorder stay in their own processes.
+names, published topics, parameters and services: ``ros2 param set /ebac_controller k_pf 80.0``
+works unchanged). Each joint state is handed to the controller by a call on joint_sim's loop
+thread and its command comes back in the same call (:func:`link`), as a ros2_control controller
+reads its state interfaces; both are still published (a recorder, the monitor or ``ros2 topic
+echo`` see them), but neither node subscribes to the other. The monitor and the recorder stay
+in their own processes.
 
 Parameters come as for the separate nodes: ``--params-file`` blocks per node name (a preset
 file has one for each); a ``-p`` override applies to every node that declares the name.
@@ -25,9 +26,17 @@ NAME = 'ebac_loop'
 
 
 def build() -> Tuple[JointSim, EbacController]:
-    """Return the two nodes (the controller first subscribes, then the joint starts)."""
+    """Return the two nodes, linked: samples and commands go between them by calls."""
     controller = EbacController()
-    return JointSim(), controller
+    sim = JointSim()
+    link(sim, controller)
+    return sim, controller
+
+
+def link(sim: JointSim, controller: EbacController) -> None:
+    """Hand each joint state to the controller and its command back by calls, on one thread."""
+    controller.send_commands_to(sim.take_commands_directly())
+    sim.send_samples_to(controller.take_samples_directly())
 
 
 def run(nodes: Tuple[JointSim, EbacController]) -> None:

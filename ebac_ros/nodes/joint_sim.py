@@ -18,7 +18,7 @@ import math
 import os
 import sys
 import time
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import JointSimulator
@@ -210,6 +210,8 @@ class JointSim(TableParameters, Node):
         self._running = True
         self.context.on_shutdown(self._on_context_shutdown)
         self._last_sample = b''
+        # The composed loop hands each sample to the controller by a call (send_samples_to).
+        self._sample_sink: Optional[Callable[[bytes], Any]] = None
         self._loop_start_s = self._loop_end_s = time.monotonic()
 
         self.add_on_set_parameters_callback(self._on_validate_parameters)
@@ -341,10 +343,34 @@ class JointSim(TableParameters, Node):
                 stamp_ns, [sim.x for sim in self._sims],
                 [sim.drive_output(v) for sim, v in zip(self._sims, self._commands)])
         self._state_pub.publish(self._last_sample)
+        if self._sample_sink is not None:
+            self._sample_sink(self._last_sample)      # its command comes back in the call
         if self._clock_pub is not None and stamp_ns >= self._next_clock_ns:
             self._clock_pub.publish(conv.clock_bytes(stamp_ns))
             self._next_clock_ns = stamp_ns + self._clock_period_ns
         self._samples += 1
+
+    def send_samples_to(self, sink: Callable[[bytes], Any]) -> None:
+        """
+        Hand each joint state to ``sink`` by a call on the loop thread (the composed loop).
+
+        /joint_states is still published for every other reader; ``sink`` counts as one of the
+        ``wait_for_subscribers``.
+        """
+        self._sample_sink = sink
+
+    def take_commands_directly(self) -> Callable[[bytes], None]:
+        """
+        Stop subscribing to the commands; return the callable that takes them instead.
+
+        In the composed loop the controller's command is handed back within the sample's call,
+        so a subscription would see every command a second time. The link counts as one
+        subscriber of the commands in ``wait_for_topics``.
+        """
+        if self._command_sub is not None:
+            self.destroy_subscription(self._command_sub)
+            self._command_sub = None
+        return shutdown_safe(self, self._on_command)
 
     def run(self, executor: Optional[Executor] = None) -> None:
         """
@@ -444,14 +470,16 @@ class JointSim(TableParameters, Node):
         missing = []
         wanted = int(self._values['wait_for_subscribers'])
         if wanted > 0:
-            subscribers = self._state_pub.get_subscription_count()
+            subscribers = self._state_pub.get_subscription_count() + (
+                self._sample_sink is not None)
             if subscribers < wanted:
                 missing.append(f'{wanted} subscriptions on {topics.JOINT_STATES} '
                                f'(have {subscribers})')
-            if self._command_sub.get_publisher_count() < 1:
+            if self._command_sub is not None and self._command_sub.get_publisher_count() < 1:
                 missing.append(f'a publisher on {topics.COMMANDS}')
         for topic, count in self._wait_for_topics:
-            have = self.count_subscribers(topic)
+            have = self.count_subscribers(topic) + (
+                topic == topics.COMMANDS and self._command_sub is None)   # taken directly
             if have < count:
                 missing.append(f'{count} subscriptions on {topic} (have {have})')
         return missing
@@ -476,6 +504,11 @@ class JointSim(TableParameters, Node):
 
     def _wait_for_answer(self, executor: Executor) -> None:
         """Wait for the command of the sample just published, however long it takes."""
+        if self._sample_sink is not None and self._answers >= self._published:
+            # Answered within the call: one turn for the other callbacks (/clock, timers,
+            # services), as the wait for a command over DDS gave them.
+            executor.spin_once(timeout_sec=0.0)
+            return
         stall_at_s = time.monotonic() + float(self._values['lockstep_timeout_s'])
         commanders_gone = False
         next_poll_s = 0.0
@@ -490,7 +523,7 @@ class JointSim(TableParameters, Node):
                 message = self._stall_message()
                 self.get_logger().error(message)
                 self._publish_diagnostic(DiagnosticStatus.ERROR, message)
-            if now_s >= next_poll_s:
+            if now_s >= next_poll_s and self._command_sub is not None:
                 # A controller that restarted never saw the waiting sample: send it again
                 # once its publisher is back (the old one left the graph, so it cannot answer).
                 next_poll_s = now_s + RESTART_POLL_S
