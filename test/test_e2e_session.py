@@ -168,6 +168,36 @@ def test_every_node_exits_0_without_traceback_and_the_bag_is_complete(ros_env, t
     assert configs[0].sequence == 0 and configs[0].parameters['k_pf'] == 70.0
 
 
+def _client_session(context, session_s):
+    """
+    Join the graph, list the controller's parameters and set a gain every 10 s for session_s.
+
+    As ``ros2 param list`` and ``ros2 param set`` would; returns whether each set succeeded.
+    """
+    client_node = rclpy.create_node('session_client', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(client_node)
+    results = []
+    try:
+        client = AsyncParameterClient(client_node, '/ebac_controller')
+        assert client.wait_for_services(timeout_sec=20.0)
+        end = time.monotonic() + session_s
+        k_pf = [70.0, 65.0, 72.0, 68.0]
+        while time.monotonic() < end:
+            listed = client.list_parameters()
+            executor.spin_until_future_complete(listed, timeout_sec=10.0)
+            assert listed.done() and 'k_pf' in listed.result().result.names
+            future = client.set_parameters([Parameter('k_pf', value=k_pf[
+                (len(results) + 1) % len(k_pf)])])
+            executor.spin_until_future_complete(future, timeout_sec=10.0)
+            results.append(future.result().results[0].successful)
+            time.sleep(min(10.0, max(end - time.monotonic(), 0.0)))
+    finally:
+        executor.shutdown()
+        client_node.destroy_node()
+    return results
+
+
 def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env, tmp_path):
     env = procutil.with_repo_path(ros_env)
     plan = plan_session(preset='paper', mode='lockstep', duration_s='1e6', record='true',
@@ -179,27 +209,7 @@ def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env,
     set_results = []
     try:
         assert session.wait_for(session.loop, 'first sample', 60.0), session.text(session.loop)
-        # A client joins the graph, lists the controller's parameters and sets a gain every
-        # 10 s, as `ros2 param list` and `ros2 param set` would.
-        client_node = rclpy.create_node('session_client', context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(client_node)
-        client = AsyncParameterClient(client_node, '/ebac_controller')
-        assert client.wait_for_services(timeout_sec=20.0)
-        end = time.monotonic() + SESSION_S
-        k_pf = [70.0, 65.0, 72.0, 68.0]
-        i = 0
-        while time.monotonic() < end:
-            listed = client.list_parameters()
-            executor.spin_until_future_complete(listed, timeout_sec=10.0)
-            assert listed.done() and 'k_pf' in listed.result().result.names
-            i += 1
-            future = client.set_parameters([Parameter('k_pf', value=k_pf[i % len(k_pf)])])
-            executor.spin_until_future_complete(future, timeout_sec=10.0)
-            set_results.append(future.result().results[0].successful)
-            time.sleep(min(10.0, max(end - time.monotonic(), 0.0)))
-        executor.shutdown()
-        client_node.destroy_node()
+        set_results = _client_session(context, SESSION_S)
         session.killpg(signal.SIGINT)
         codes = session.wait_exit(60.0)
     finally:
@@ -240,3 +250,46 @@ def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env,
     # Exact whatever happened (above); and nothing outside the loop held it up.
     stall_lines = [line for line in loop_log.splitlines() if 'stall' in line]
     assert (missed, stalls, unsolicited) == (0, 0, 0), '\n'.join([done.group(0)] + stall_lines)
+
+
+def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, tmp_path):
+    """The launch's default mode: no sample waits for its command past the next tick."""
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='realtime', duration_s='1e6', record='true',
+                        output_dir=str(tmp_path / 'bags'))
+    session = Session(plan, env, tmp_path)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    try:
+        assert session.wait_for(session.loop, 'first sample', 60.0), session.text(session.loop)
+        set_results = _client_session(context, SESSION_S)
+        session.killpg(signal.SIGINT)
+        codes = session.wait_exit(60.0)
+    finally:
+        rclpy.try_shutdown(context=context)
+        session.stop()
+    assert codes == dict.fromkeys(session.procs, 0), {
+        name: session.text(name)[-2000:] for name in session.procs}
+    assert set_results and all(set_results)
+    loop_log = session.text(session.loop)
+    done = DONE_RE.search(loop_log)
+    assert done, loop_log
+    samples, missed, stalls, unsolicited = (int(g) for g in done.groups())
+    skipped = int(re.search(r'(\d+) skipped \(late timer\)', loop_log).group(1))
+    topics = _read_bag(_bag_of(tmp_path / 'bags'))
+    joint_stamps = [conv.stamp_to_ns(m.header.stamp) for _, m in topics['/joint_states']]
+    state_stamps = [conv.stamp_to_ns(m.header.stamp)
+                    for _, m in topics['/ebac_controller/state']]
+    print(f'real-time session: {samples} samples in {SESSION_S:g} s, {missed} without their '
+          f'command at the next tick, {skipped} skipped (late wake-ups), {len(set_results)} '
+          'gain changes')
+    # Every published sample is in the bag from the first on (the recorder, stopped by the same
+    # SIGINT, may miss the last tens of ms), each with the controller's answer to it; and the
+    # command of each came back before the next tick (the composed loop hands it over by a call).
+    tail = 50
+    assert 0 <= samples - len(joint_stamps) <= tail, (samples, len(joint_stamps))
+    assert joint_stamps == sorted(joint_stamps)
+    assert set(state_stamps) <= set(joint_stamps)
+    assert set(joint_stamps[:-tail]) <= set(state_stamps)
+    assert len(topics['/effort_controller/commands']) >= len(joint_stamps) - tail
+    assert (missed, stalls, unsolicited) == (0, 0, 0), done.group(0)
