@@ -730,8 +730,9 @@ def composed_main(args, log):
             for loop in rt_runs:
                 rt_runs[loop].append(session('realtime', args.realtime_s, loop,
                                              loop_priority=args.loop_priority))
-        # The median run of each (by late share), so its figures belong together.
-        out['bare_loop'] = sorted(bare_runs, key=lambda b: b['within_period_share'])[
+        # The median run of each by late share (the upper one of an even count, for the bare
+        # loop as for the loops), so its figures belong together.
+        out['bare_loop'] = sorted(bare_runs, key=lambda b: 1.0 - b['within_period_share'])[
             len(bare_runs) // 2]
         out['realtime'] = {loop: sorted(v, key=lambda r: r['late_share'])[len(v) // 2]
                            for loop, v in rt_runs.items()}
@@ -739,6 +740,10 @@ def composed_main(args, log):
                                                     for b in bare_runs],
                                 **{loop: [r['late_share'] for r in v]
                                    for loop, v in rt_runs.items()}}
+        # Each rep's loop against the bare loop measured just before it.
+        out['realtime_ratio_per_rep'] = {
+            loop: [r['late_share'] / max(1.0 - b['within_period_share'], 1e-12)
+                   for r, b in zip(v, bare_runs)] for loop, v in rt_runs.items()}
         if args.figure:
             latency_figure(out['realtime'], args.figure, args.realtime_s)
     if args.json:
@@ -775,6 +780,8 @@ def composed_main(args, log):
         for loop, rt in out['realtime'].items():
             ratio = rt['late_share'] / bare_late if bare_late > 0 else float('inf')
             verdict = 'meets' if ratio <= 2.0 else 'misses'
+            per_rep = ', '.join(f'{r:.1f}x' for r in out['realtime_ratio_per_rep'][loop])
+            print(f'  {loop}: each rep against the bare loop run just before it: {per_rep}')
             print(f'  {loop}: {rt["rate_hz"]:.1f} Hz, samples without their command in time '
                   f'{100 * rt["late_share"]:.3f} % ({rt["missed"]} late, {rt["skipped"]} '
                   f'skipped) = {ratio:.1f}x the bare loop ({verdict} the 2x target); round trip '
