@@ -281,7 +281,7 @@ def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, 
     state_stamps = [conv.stamp_to_ns(m.header.stamp)
                     for _, m in topics['/ebac_controller/state']]
     print(f'real-time session: {samples} samples in {SESSION_S:g} s, {missed} without their '
-          f'command at the next tick, {skipped} skipped (late wake-ups), {len(set_results)} '
+          f'command at the next tick, {skipped} skipped (tick reached late), {len(set_results)} '
           'gain changes')
     # Every published sample is in the bag from the first on (the recorder, stopped by the same
     # SIGINT, may miss the last tens of ms), each with the controller's answer to it; and the
