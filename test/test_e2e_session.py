@@ -198,11 +198,13 @@ def _client_session(context, session_s):
     return results
 
 
-def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env, tmp_path):
-    env = procutil.with_repo_path(ros_env)
-    plan = plan_session(preset='paper', mode='lockstep', duration_s='1e6', record='true',
-                        output_dir=str(tmp_path / 'bags'))
-    values = load_preset('paper')
+def _run_with_client(plan, env, tmp_path):
+    """
+    Run ``plan`` as the launch does with the client of :func:`_client_session`, then SIGINT.
+
+    Checks every exit code and every set; returns (session, set results, the loop's log, its
+    ``done`` line match).
+    """
     session = Session(plan, env, tmp_path)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
@@ -221,6 +223,15 @@ def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env,
     loop_log = session.text(session.loop)
     done = DONE_RE.search(loop_log)
     assert done, loop_log
+    return session, set_results, loop_log, done
+
+
+def test_a_lockstep_session_with_a_client_equals_the_core_from_sample_0(ros_env, tmp_path):
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='lockstep', duration_s='1e6', record='true',
+                        output_dir=str(tmp_path / 'bags'))
+    values = load_preset('paper')
+    session, set_results, loop_log, done = _run_with_client(plan, env, tmp_path)
     samples, missed, stalls, unsolicited = (int(g) for g in done.groups())
 
     topics = _read_bag(_bag_of(tmp_path / 'bags'))
@@ -257,23 +268,7 @@ def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, 
     env = procutil.with_repo_path(ros_env)
     plan = plan_session(preset='paper', mode='realtime', duration_s='1e6', record='true',
                         output_dir=str(tmp_path / 'bags'))
-    session = Session(plan, env, tmp_path)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
-    try:
-        assert session.wait_for(session.loop, 'first sample', 60.0), session.text(session.loop)
-        set_results = _client_session(context, SESSION_S)
-        session.killpg(signal.SIGINT)
-        codes = session.wait_exit(60.0)
-    finally:
-        rclpy.try_shutdown(context=context)
-        session.stop()
-    assert codes == dict.fromkeys(session.procs, 0), {
-        name: session.text(name)[-2000:] for name in session.procs}
-    assert set_results and all(set_results)
-    loop_log = session.text(session.loop)
-    done = DONE_RE.search(loop_log)
-    assert done, loop_log
+    session, set_results, loop_log, done = _run_with_client(plan, env, tmp_path)
     samples, missed, stalls, unsolicited = (int(g) for g in done.groups())
     skipped = int(re.search(r'(\d+) skipped \(late timer\)', loop_log).group(1))
     topics = _read_bag(_bag_of(tmp_path / 'bags'))
