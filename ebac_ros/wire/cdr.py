@@ -135,8 +135,8 @@ class _Reader:
         return count
 
 
-class _Layout:
-    """A compiled message shape (see the module docstring)."""
+class Layout:
+    """A compiled message shape (see the module docstring); the base of the layouts below."""
 
     def __init__(self, builder: _Builder) -> None:
         self._key_struct, self._value_struct, self._full_struct, self._key = builder.build()
@@ -205,7 +205,7 @@ class _Layout:
         return [row.tobytes() for row in rows]
 
 
-class JointStateLayout(_Layout):
+class JointStateLayout(Layout):
     """
     ``sensor_msgs/JointState`` with fixed frame_id, names and array lengths.
 
@@ -277,7 +277,7 @@ class JointStateLayout(_Layout):
         return self.pack_rows(np.hstack(columns))
 
 
-class Float64MultiArrayLayout(_Layout):
+class Float64MultiArrayLayout(Layout):
     """
     ``std_msgs/Float64MultiArray`` with a fixed ``layout`` and data length.
 
@@ -318,7 +318,7 @@ class Float64MultiArrayLayout(_Layout):
         return self._unpack(data)
 
 
-class Float64Layout(_Layout):
+class Float64Layout(Layout):
     """``std_msgs/Float64``."""
 
     def __init__(self, endian: str = '<') -> None:
@@ -327,7 +327,7 @@ class Float64Layout(_Layout):
         super().__init__(b)
 
 
-class StringLayout(_Layout):
+class StringLayout(Layout):
     """``std_msgs/String`` with a fixed text (no numbers: :meth:`pack` is the message)."""
 
     def __init__(self, text: str, endian: str = '<') -> None:
@@ -417,10 +417,11 @@ def stamp_ns_of(data: bytes) -> int:
     return sec * NS_PER_S + nanosec
 
 
-L = TypeVar('L', bound=_Layout)
+#: Any one of the layouts (the type of a cache's or a reader's layouts).
+AnyLayout = TypeVar('AnyLayout', bound=Layout)
 
 
-class LayoutCache(Generic[L]):
+class LayoutCache(Generic[AnyLayout]):
     """
     The layouts seen on one subscription, most recently used first (at most ``limit``).
 
@@ -430,10 +431,10 @@ class LayoutCache(Generic[L]):
     """
 
     def __init__(self, limit: int = 8) -> None:
-        self._layouts: List[L] = []
+        self._layouts: List[AnyLayout] = []
         self._limit = limit
 
-    def find(self, data: bytes) -> Optional[L]:
+    def find(self, data: bytes) -> Optional[AnyLayout]:
         """Return the cached layout ``data`` has, or None."""
         for i, layout in enumerate(self._layouts):
             if layout.matches(data):
@@ -442,7 +443,7 @@ class LayoutCache(Generic[L]):
                 return layout
         return None
 
-    def learn(self, layout: L) -> None:
+    def learn(self, layout: AnyLayout) -> None:
         """Keep ``layout`` first (the least recently used one goes past the limit)."""
         self._layouts.insert(0, layout)
         del self._layouts[self._limit:]

@@ -9,13 +9,11 @@ wrong. Encoding many messages is the layouts' ``pack_many`` and ``pack_rows``.
 """
 
 from dataclasses import dataclass
-from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple, TypeVar
+from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.wire import cdr
 import numpy as np
-
-L = TypeVar('L', bound=cdr._Layout)
 
 
 @dataclass(frozen=True)
@@ -45,7 +43,7 @@ class JointStateBatch:
         return getattr(self, array)[:, index]
 
 
-def _read(read: Callable[[bytes], L], data: bytes, what: str) -> L:
+def _read(read: Callable[[bytes], cdr.AnyLayout], data: bytes, what: str) -> cdr.AnyLayout:
     try:
         return read(data)
     except ValueError as err:
@@ -58,8 +56,8 @@ def _rows(messages: Sequence[bytes], indices: Sequence[int]) -> np.ndarray:
     return joined.reshape(len(indices), -1)
 
 
-def _layout_groups(messages: Sequence[bytes], read: Callable[[bytes], L], what: str
-                   ) -> Iterator[Tuple[L, np.ndarray, np.ndarray]]:
+def _layout_groups(messages: Sequence[bytes], read: Callable[[bytes], cdr.AnyLayout],
+                   what: str) -> Iterator[Tuple[cdr.AnyLayout, np.ndarray, np.ndarray]]:
     """
     Yield (layout, indices, rows) covering every message once, in order of first appearance.
 
