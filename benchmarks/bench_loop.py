@@ -27,6 +27,10 @@ the machine's own ceiling: a bare 1 kHz deadline loop in one process, no ROS, no
 late. A loop whose timer wakes a period late cannot have its command back before the next
 sample, so no ROS loop can beat that share here.
 
+``--composed``: the launch file's sessions (composed and separate loops with the monitor and
+the recorder) against the two ping-pongs, and the composed loop alone (no monitor, no
+recorder): the loop's own ceiling, so that what the readers cost it shows in the same run.
+
 Load on this machine moves every number: compare only within one run. Every process is started
 in its own session and stopped by pid (SIGINT, SIGTERM, SIGKILL) in a finally block.
 
@@ -40,6 +44,7 @@ bare runs pooled); a table, and a plot with ``--figure``.
 Usage::
 
     python benchmarks/bench_loop.py [--samples 6001] [--pings 3000] [--reps 5] [--realtime-s 10]
+    python benchmarks/bench_loop.py --composed [--reps 3] [--session-s 6] [--realtime-s 60]
     python benchmarks/bench_loop.py --joints 1 2 4 8 [--session-s 6] [--realtime-s 10]
         [--loop-priority 0] [--figure docs/loop_joints.png]
 """
@@ -320,11 +325,20 @@ def joint_params(joints):
 
 
 def _session_procs(mode, seconds, loop, record, out_dir, env, sim_log, sim_params=None,
-                   controller_params=None):
-    """Start the launch file's plan (monitor, recorder, loop); return {process: Popen}."""
+                   controller_params=None, monitor=True, loop_cpu=''):
+    """
+    Start the launch file's plan (monitor, recorder, loop); return {process: Popen}.
+
+    ``monitor=False`` leaves the monitor out (and joint_sim's wait for its topics).
+    """
+    import dataclasses
     from ebac_ros.session import overrides_yaml, plan_session, ros_args
     plan = plan_session('paper', mode, str(seconds), 'true' if record else 'false',
-                        str(out_dir), loop=loop)
+                        str(out_dir), loop=loop, loop_cpu=loop_cpu)
+    if not monitor:
+        plan.node('joint_sim')['wait_for_topics'] = ''
+        plan = dataclasses.replace(plan, nodes=tuple(n for n in plan.nodes
+                                                     if n.name != 'dpm_monitor'))
     plan.node('joint_sim').update(sim_params or {})
     plan.node('ebac_controller').update(controller_params or {})
     procs = {}
@@ -348,9 +362,13 @@ def _wait_first_sample(sim, sim_log, deadline):
         time.sleep(0.01)
 
 
-def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, joints=1):
+def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, joints=1,
+            monitor=True, loop_cpu=''):
     """
     Run the launch file's plan (a composed or separate loop, with monitor and recorder).
+
+    ``record=False, monitor=False``: the loop alone, the loop's own ceiling without readers.
+    ``loop_cpu``: the launch argument (the loop thread on that CPU, the readers on the others).
 
     ``joints`` simulated joints, one E-BAC each (:func:`joint_params`); ``loop_priority`` is
     joint_sim's SCHED_FIFO priority (0 = normal scheduling, the default).
@@ -368,7 +386,8 @@ def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, 
             sim_params, controller_params = joint_params(joints)
             sim_params.update(round_trip_file=str(histogram_file), loop_priority=loop_priority)
             procs, loop_name = _session_procs(mode, seconds, loop, record, out_dir, env,
-                                              sim_log, sim_params, controller_params)
+                                              sim_log, sim_params, controller_params, monitor,
+                                              loop_cpu)
             sim = procs[loop_name]
             handles = {name: psutil.Process(p.pid) for name, p in procs.items()}
             deadline = time.monotonic() + timeout_s
@@ -496,6 +515,10 @@ def main(argv=None):
     parser.add_argument('--loop-priority', type=int, default=0,
                         help="joint_sim's loop_priority (SCHED_FIFO) in the real-time sessions "
                              '(--composed; --joints: in all its sessions)')
+    parser.add_argument('--loop-cpu', default='',
+                        help="the launch's loop_cpu in the real-time sessions (--composed, "
+                             '--joints): the loop thread on that CPU, monitor and recorder on '
+                             'the others')
     parser.add_argument('--figure', default=None,
                         help='save the round-trip histogram of the real-time sessions here '
                              '(--composed), or the joints figure (--joints)')
@@ -706,7 +729,8 @@ def _median(values):
 
 def composed_main(args, log):
     """Issue 13's figures: the composed loop against its baselines, medians of --reps."""
-    runs = {'pingpong_2proc': [], 'pingpong_inproc': [], 'composed': [], 'separate': []}
+    runs = {'pingpong_2proc': [], 'pingpong_inproc': [], 'composed': [], 'separate': [],
+            'composed_alone': []}
     for i in range(args.reps):
         print(f'rep {i + 1}/{args.reps}: ping-pongs, composed and separate lockstep '
               'sessions ...', file=log, flush=True)
@@ -715,11 +739,16 @@ def composed_main(args, log):
             pingpong('events', args.pings, raw=True, inproc=True)['rate_hz'])
         for loop in ('composed', 'separate'):
             runs[loop].append(session('lockstep', args.session_s, loop))
+        # The same loop with no monitor and no recorder: what their readers cost it.
+        runs['composed_alone'].append(session('lockstep', args.session_s, 'composed',
+                                              record=False, monitor=False))
     rate = {k: _median(v if k.startswith('ping') else [r['rate_hz'] for r in v])
             for k, v in runs.items()}
     out = {'runs': runs, 'median_rate': rate, 'core_us_per_sample': core_us_per_sample(),
            'ratio_composed_to_2proc_pingpong': rate['composed'] / rate['pingpong_2proc'],
-           'ratio_separate_to_2proc_pingpong': rate['separate'] / rate['pingpong_2proc']}
+           'ratio_separate_to_2proc_pingpong': rate['separate'] / rate['pingpong_2proc'],
+           'ratio_composed_alone_to_2proc_pingpong': (rate['composed_alone']
+                                                      / rate['pingpong_2proc'])}
     if args.realtime_s > 0:
         bare_runs, rt_runs = [], {'composed': [], 'separate': []}
         for i in range(args.realtime_reps):
@@ -729,7 +758,8 @@ def composed_main(args, log):
             bare_runs.append(bare_loop(args.realtime_s))
             for loop in rt_runs:
                 rt_runs[loop].append(session('realtime', args.realtime_s, loop,
-                                             loop_priority=args.loop_priority))
+                                             loop_priority=args.loop_priority,
+                                             loop_cpu=args.loop_cpu))
         # The median run of each by late share (the upper one of an even count, for the bare
         # loop as for the loops), so its figures belong together.
         out['bare_loop'] = sorted(bare_runs, key=lambda b: 1.0 - b['within_period_share'])[
@@ -752,19 +782,22 @@ def composed_main(args, log):
     print()
     print('lockstep with monitor and recorder (medians of '
           f'{args.reps} interleaved reps, samples or round trips per s):')
-    for key in ('pingpong_2proc', 'pingpong_inproc', 'composed', 'separate'):
+    for key in ('pingpong_2proc', 'pingpong_inproc', 'composed', 'separate', 'composed_alone'):
         values = runs[key] if key.startswith('ping') else [r['rate_hz'] for r in runs[key]]
         print(f'  {key:16s} {rate[key]:7.0f}   (runs {", ".join(f"{v:.0f}" for v in values)})')
     core_us = out['core_us_per_sample']
-    for loop in ('composed', 'separate'):
+    for loop in ('composed', 'separate', 'composed_alone'):
         per_sample = _median([r['loop_cpu_us_per_sample'] for r in runs[loop]])
         thread = _median([r['loop_thread_cpu_us_per_sample'] for r in runs[loop]])
         cpu = runs[loop][-1]['cpu_pct']
         split = (f"; its loop thread {thread:.0f} us = the core's work {core_us:.0f} + "
-                 f'executor and middleware {thread - core_us:.0f}' if loop == 'composed' else '')
+                 f'executor and middleware {thread - core_us:.0f}' if loop != 'separate' else '')
+        # The processes' CPU, 'loop thread' being part of its process's.
+        total = sum(c for n, c in cpu.items() if n != 'loop thread')
         print(f'  {loop}: {rate[loop] / rate["pingpong_2proc"]:.2f}x the two-process '
               f'ping-pong; loop process CPU {per_sample:.0f} us per sample{split}; CPU of the '
-              'last run: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items()))
+              'last run: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items())
+              + f' (processes together {total:.0f} % of the 200 % two cores have)')
     verdict = 'meets' if out['ratio_composed_to_2proc_pingpong'] >= 1.0 else 'misses'
     print(f'  composed / two-process ping-pong = {out["ratio_composed_to_2proc_pingpong"]:.2f} '
           f'({verdict} the 1.0x target)')
@@ -774,7 +807,8 @@ def composed_main(args, log):
         runs_text = '; '.join(f'{k} ' + ', '.join(f'{100 * v:.3f}' for v in values)
                               for k, values in out['realtime_runs'].items())
         print(f'real time 1 kHz ({args.realtime_s:g} s, median of {args.realtime_reps} '
-              f'interleaved reps, loop_priority {args.loop_priority}): bare deadline loop late '
+              f'interleaved reps, loop_priority {args.loop_priority}, loop_cpu '
+              f'{args.loop_cpu or "-"}): bare deadline loop late '
               f'wake-ups {100 * bare_late:.3f} % (p99.9 {bare["p999_ms"]:.3f} ms); late shares '
               f'of the reps in %: {runs_text}')
         for loop, rt in out['realtime'].items():
@@ -807,7 +841,7 @@ def joints_main(args, log):
                   f'{args.realtime_s:g} s ...', file=log, flush=True)
             row['bare_loop'] = bare_loop(args.realtime_s)
             row['realtime'] = session('realtime', args.realtime_s, 'composed', joints=n,
-                                      loop_priority=args.loop_priority)
+                                      loop_priority=args.loop_priority, loop_cpu=args.loop_cpu)
         rows.append(row)
     out = {'rows': rows, 'loop_priority': args.loop_priority}
     if args.realtime_s > 0:
@@ -826,7 +860,8 @@ def joints_main(args, log):
         return 0
     print()
     print('composed loop with monitor and recorder, one E-BAC per joint '
-          f'(loop_priority {args.loop_priority}); CPU in us per sample')
+          f'(loop_priority {args.loop_priority}, loop_cpu {args.loop_cpu or "-"}); CPU in us '
+          'per sample')
     header = ('| joints | lockstep samples/s | loop thread CPU, lockstep | loop process CPU, '
               "lockstep | the core's work | loop thread CPU, real time | real time rate | "
               'not in time | ratio to the bare loop |')

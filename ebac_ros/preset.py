@@ -11,10 +11,11 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
-from typing import Any, Dict, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence
 
 from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, StepProfile
 from ebac_ros.core.errors import EbacValueError
+from ebac_ros.cpus import cpu_list_reason
 import yaml
 
 INF = math.inf
@@ -30,6 +31,8 @@ class ParamSpec:
     max_value: Optional[float] = None
     read_only: bool = False
     choices: Sequence[str] = ()
+    #: A further check of a value: why it is refused, or None.
+    check: Optional[Callable[[Any], Optional[str]]] = None
 
 
 _PAPER_ZEROS_RE = [-102.0, -102.0, -0.867893, -0.867893]
@@ -172,6 +175,9 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                    read_only=True),
         'input_period_s': ParamSpec(0.005, 'Wall time between two takes of the queued '
                                     'controller records (s); the queue holds 10,000', 1e-4, 0.2),
+        'cpus': ParamSpec('', 'CPUs this process runs on, as taskset -c takes them (0,2 or '
+                          "1-3; '' = any): the session's loop_cpu keeps the loop's CPU free of "
+                          'the monitor', read_only=True, check=cpu_list_reason),
         'wait_for_readers': ParamSpec(0, 'Hold the first report (the records queue) until '
                                       '~/poles and ~/dominant each have this many matched '
                                       'readers, at most 5 s of wall time (0 = at once)',

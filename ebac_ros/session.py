@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
 from ebac_ros.core.errors import EbacValueError
+from ebac_ros.cpus import allowed_cpus, format_cpu_list
 from ebac_ros.preset import load_preset, preset_file
 from ebac_ros.wire.topics import DOMINANT, JOINT_STATES, POLES
 
@@ -137,15 +138,42 @@ def add_listener(plan: 'SessionPlan', topics: Tuple[str, ...]) -> None:
         monitor['wait_for_readers'] = int(monitor.get('wait_for_readers', 0)) + 1
 
 
+def parse_loop_cpu(text: Any) -> Optional[Tuple[int, str]]:
+    """
+    Return (the loop thread's CPU, the other CPUs as a cpulist) of ``loop_cpu``; '' is None.
+
+    Raises ``EbacValueError`` naming ``loop_cpu`` unless it is one CPU this process may run
+    on and at least one other is left for the monitor and the recorder.
+    """
+    word = str(text).strip()
+    if word == '':
+        return None
+    try:
+        cpu = int(word)
+    except ValueError:
+        raise EbacValueError('loop_cpu', f'{text!r} is not a CPU number') from None
+    allowed = allowed_cpus()
+    if cpu not in allowed:
+        raise EbacValueError('loop_cpu', f'CPU {cpu} is not one this process may run on '
+                             f'({format_cpu_list(allowed)})')
+    others = allowed - {cpu}
+    if not others:
+        raise EbacValueError('loop_cpu', f'CPU {cpu} is the only one: no CPU is left for the '
+                             'monitor and the recorder')
+    return cpu, format_cpu_list(others)
+
+
 def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any = '',
                  record: Any = 'true', output_dir: str = '', params_file: str = '',
-                 loop: str = 'composed', config_dir: Optional[Path] = None) -> SessionPlan:
+                 loop: str = 'composed', config_dir: Optional[Path] = None,
+                 loop_cpu: Any = '') -> SessionPlan:
     """
     Return the plan of a session from the launch arguments, or raise ``EbacValueError``.
 
     ``preset`` names ``<config_dir>/<preset>.yaml`` (or is a path); ``params_file``, when
     given, is loaded after it by every node (its values win). ``output_dir`` overrides the
-    preset's recorder folder; ``loop`` is ``composed`` or ``separate``.
+    preset's recorder folder; ``loop`` is ``composed`` or ``separate``; ``loop_cpu`` pins
+    joint_sim's loop thread to that CPU and the monitor and the recorder to the others.
     """
     if mode not in MODES:
         raise EbacValueError('mode', f'{mode!r}: choose one of {", ".join(MODES)}')
@@ -153,6 +181,7 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
         raise EbacValueError('loop', f'{loop!r}: choose one of {", ".join(LOOPS)}')
     duration = parse_duration(mode, duration_s)
     recording = parse_bool('record', record)
+    pinning = parse_loop_cpu(loop_cpu)
     try:
         files = [preset_file(preset) if config_dir is None
                  else _in_dir(config_dir, preset)]
@@ -189,6 +218,11 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
             params = {'use_sim_time': lockstep}
         if name == 'mcap_recorder' and output_dir:
             params['output_dir'] = str(output_dir)
+        if pinning is not None:
+            if name == 'joint_sim':
+                params['loop_cpu'] = pinning[0]
+            elif name in ('dpm_monitor', 'mcap_recorder'):
+                params['cpus'] = pinning[1]
         per_node[name] = params
     nodes = []
     for name, params in per_node.items():

@@ -41,6 +41,8 @@ ARGUMENTS = (
     ('record', 'true', 'Record the run to MCAP with mcap_recorder (true or false)'),
     ('output_dir', '', "The recorder's folder (empty: the preset's, bags/)"),
     ('loop', 'composed', 'composed (joint_sim and ebac_controller in one process) or separate'),
+    ('loop_cpu', '', "CPU for joint_sim's loop thread; the monitor and the recorder run on the "
+     'other CPUs (empty: no pinning)'),
 )
 
 

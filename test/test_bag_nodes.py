@@ -288,6 +288,20 @@ def test_recorder_rejects_an_unknown_compression(ros_env, tmp_path):
     assert not (tmp_path / 'x.mcap').exists()
 
 
+@pytest.mark.parametrize('value, why', [
+    ("'4096'", 'cpus: CPU 4096 is not one this process may run on'),
+    ('1', 'cpus: a CPU list is a string: quote it')])
+def test_recorder_rejects_a_cpu_list_it_cannot_use(ros_env, tmp_path, value, why):
+    proc, log_path = start_recorder(
+        node_env(ros_env), tmp_path, f'path:={tmp_path / "x.mcap"}', f'cpus:={value}')
+    try:
+        assert proc.wait(timeout=30) == 2
+    finally:
+        procutil.stop_process(proc)
+    assert why in log_path.read_text()
+    assert not (tmp_path / 'x.mcap').exists()
+
+
 def _player_source(path, count, step_ns, base_ns=1_000_000_000_000):
     writer = BagWriter(path)
     qos = qos_profiles_yaml([{

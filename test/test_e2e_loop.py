@@ -247,6 +247,55 @@ def test_killing_the_monitor_or_the_recorder_leaves_the_loop_at_its_rate(ros_env
     assert after >= 0.9 * before, (before, after, per_second)
 
 
+def _affinities(pid):
+    """Return {thread id: Cpus_allowed_list} of every thread of process ``pid``."""
+    out = {}
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{tid}/status') as status:
+                out[int(tid)] = next(line.split(':', 1)[1].strip() for line in status
+                                     if line.startswith('Cpus_allowed_list'))
+        except (FileNotFoundError, ProcessLookupError):
+            pass    # a thread that ended meanwhile
+    return out
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason='needs two CPUs')
+def test_loop_cpu_keeps_its_cpu_for_the_loop_thread_and_moves_the_readers_off_it(ros_env,
+                                                                                 tmp_path):
+    env = procutil.with_repo_path(ros_env)
+    allowed = sorted(os.sched_getaffinity(0))
+    loop_cpu = allowed[-1]
+    others = ','.join(str(c) for c in allowed[:-1])   # one range for adjacent CPUs, else a list
+    plan = plan_session(preset='paper', mode='realtime', duration_s='3.0', record='true',
+                        output_dir=str(tmp_path / 'bags'), loop_cpu=str(loop_cpu))
+    procs = _start(plan, env, tmp_path)
+    try:
+        loop = procs['ebac_loop']
+        # The loop thread (the loop process's main thread) takes its CPU when the run starts.
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and loop.poll() is None:
+            if _affinities(loop.pid).get(loop.pid) == str(loop_cpu):
+                break
+            time.sleep(0.05)
+        assert _affinities(loop.pid)[loop.pid] == str(loop_cpu)
+        for name in ('dpm_monitor', 'mcap_recorder'):
+            threads = _affinities(procs[name].pid)
+            assert len(threads) > 3      # the middleware's threads, not the main one alone
+            listed = {c for text in threads.values() for part in text.split(',')
+                      for c in _cpu_range(part)}
+            assert listed == set(allowed[:-1]), (name, threads, others)
+        assert loop.wait(timeout=60.0) == 0
+    finally:
+        for proc in procs.values():
+            procutil.stop_process(proc)
+
+
+def _cpu_range(part):
+    first, _, last = part.partition('-')
+    return range(int(first), int(last or first) + 1)
+
+
 def test_a_recorder_that_stalls_at_the_end_of_the_run_still_gets_every_sample(ros_env, tmp_path):
     # The composed process ends with its run and destroys its writers; a reader that was
     # stalled (here: stopped for 2.5 s from the first sample, past joint_sim's own 2 s flush)

@@ -93,7 +93,7 @@ def test_declares_the_session_arguments_with_their_defaults(launch):
     declared, _run, _kinds = launch
     assert declared == {'preset': 'paper', 'mode': 'realtime', 'duration_s': '',
                         'params_file': '', 'record': 'true', 'output_dir': '',
-                        'loop': 'composed'}
+                        'loop': 'composed', 'loop_cpu': ''}
 
 
 @pytest.mark.parametrize('values', [
@@ -130,7 +130,9 @@ def test_the_launch_ends_with_joint_sims_run(launch):
     ({'record': 'maybe'}, 'record'), ({'mode': 'fast'}, 'mode'),
     ({'mode': 'lockstep', 'duration_s': '0'}, 'duration_s'),
     ({'duration_s': 'ten'}, 'duration_s'), ({'preset': 'nope'}, 'preset'),
-    ({'params_file': '/no/such.yaml'}, 'params_file'), ({'loop': 'fused'}, 'loop')])
+    ({'params_file': '/no/such.yaml'}, 'params_file'), ({'loop': 'fused'}, 'loop'),
+    ({'loop_cpu': 'one'}, 'loop_cpu'), ({'loop_cpu': '4096'}, 'loop_cpu'),
+    ({'loop_cpu': '-1'}, 'loop_cpu')])
 def test_a_bad_argument_stops_the_launch_before_any_node(launch, values, word):
     _declared, run, kinds = launch
     with pytest.raises(EbacValueError, match=word):
@@ -151,6 +153,23 @@ def test_lockstep_nodes_follow_sim_time_and_joint_sim_waits_for_the_recorder():
     assert realtime.duration_s == 0.0
     assert [n.name for n in realtime.nodes] == ['ebac_controller', 'dpm_monitor', 'joint_sim']
     assert realtime.node('joint_sim')['wait_for_subscribers'] == 1
+
+
+def test_loop_cpu_keeps_one_cpu_for_the_loop_thread_and_the_others_for_the_readers(
+        monkeypatch):
+    import ebac_ros.session as session
+    monkeypatch.setattr(session, 'allowed_cpus', lambda: frozenset({0, 1, 2, 3}))
+    for loop in ('composed', 'separate'):
+        plan = plan_session(loop_cpu='2', loop=loop, config_dir=REPO_ROOT / 'config')
+        assert plan.node('joint_sim')['loop_cpu'] == 2
+        assert plan.node('dpm_monitor')['cpus'] == '0-1,3'
+        assert plan.node('mcap_recorder')['cpus'] == '0-1,3'
+        assert 'cpus' not in plan.node('ebac_controller')
+    plain = plan_session(config_dir=REPO_ROOT / 'config')
+    assert 'loop_cpu' not in plain.node('joint_sim') and 'cpus' not in plain.node('dpm_monitor')
+    monkeypatch.setattr(session, 'allowed_cpus', lambda: frozenset({0}))
+    with pytest.raises(EbacValueError, match='loop_cpu: CPU 0 is the only one'):
+        plan_session(loop_cpu='0', config_dir=REPO_ROOT / 'config')
 
 
 @pytest.mark.parametrize(

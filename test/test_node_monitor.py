@@ -4,6 +4,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ebac_ros.core import analyze_poles, evaluate
+from ebac_ros.core.errors import EbacValueError
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes import dpm_monitor
 from ebac_ros.nodes.dpm_monitor import DpmMonitor
@@ -172,6 +173,15 @@ def test_the_gains_come_from_the_record_and_a_zero_period_is_refused(context):
         assert h.monitor.get_parameter('period_s').value == 0.01
     finally:
         h.close()
+
+
+@pytest.mark.parametrize('value, why', [
+    ('4096', 'cpus: CPU 4096 is not one this process may run on'),
+    (1, 'expecting type \'STRING\': cpus (quote it: -p "cpus:=\'<text>\'")')])
+def test_a_cpu_list_it_cannot_use_is_refused_at_start(context, value, why):
+    with pytest.raises(EbacValueError) as refused:
+        DpmMonitor(context=context, parameter_overrides=[Parameter('cpus', value=value)])
+    assert why in str(refused.value)
 
 
 def test_diagnostics_warn_on_a_small_margin_and_error_on_an_unstable_pole(context):

@@ -25,6 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import analyze_poles, LoopModel, PoleReport
 from ebac_ros.core.errors import EbacError
 from ebac_ros.core.poles import is_reported
+from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import run_node, shutdown_safe
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
@@ -84,6 +85,7 @@ class DpmMonitor(TableParameters, Node):
             self.get_logger().info('stamps are sample stamps: /clock is not followed '
                                    '(use_sim_time ignored)')
 
+        pin_to(str(self._values['cpus']), self.get_logger())
         if self._values['idle_priority']:
             self._lower_priority()
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)

@@ -23,6 +23,7 @@ from typing import Any, Dict, List, Optional, Set
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
+from ebac_ros.cpus import cpu_list_reason, pin_to
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe
 from ebac_ros.nodes.message_types import message_class
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
@@ -31,6 +32,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -77,6 +79,20 @@ class McapRecorder(Node):
             description='close the open chunk at least this often (0 = only by size); bounds '
                         'what a SIGKILL loses',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
+
+        try:
+            self.declare_parameter('cpus', '', ParameterDescriptor(
+                description='CPUs this process runs on, as taskset -c takes them (0,2 or 1-3; '
+                            "'' = any): the session's loop_cpu keeps the loop's CPU free of "
+                            'the recorder', **read_only))
+        except InvalidParameterTypeException:
+            raise EbacValueError('cpus', 'a CPU list is a string: quote it, -p "cpus:=\'1\'"') \
+                from None
+        cpus = str(self.get_parameter('cpus').value)
+        why = cpu_list_reason(cpus)
+        if why is not None:
+            raise EbacValueError('cpus', why)
+        pin_to(cpus, self.get_logger())
 
         self._wanted: List[str] = list(self.get_parameter('topics').value)
         compression = str(self.get_parameter('compression').value)

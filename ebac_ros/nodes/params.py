@@ -79,6 +79,8 @@ def _type_reason(name: str, expected: Parameter.Type, got: Parameter.Type, value
         reason += f' (write {float(value)!r} for a double)'
     elif expected == Parameter.Type.DOUBLE_ARRAY and got == Parameter.Type.INTEGER_ARRAY:
         reason += ' (write every entry with a decimal point, e.g. 0.0)'
+    elif expected == Parameter.Type.STRING:
+        reason += f' (quote it: -p "{name}:=\'{value}\'")'
     return reason
 
 
@@ -111,7 +113,8 @@ def check_value(name: str, spec: ParamSpec, value: Any) -> Optional[str]:
             return f'{name}: {value!r} is above the maximum {spec.max_value!r}'
     if spec.choices and value not in spec.choices:
         return f'{name}: {value!r} is not one of {", ".join(spec.choices)}'
-    return None
+    why = spec.check(value) if spec.check is not None else None
+    return f'{name}: {why}' if why else None
 
 
 def check_parameter(table: Table, param: Parameter) -> Optional[str]:
@@ -170,9 +173,12 @@ def declare_from_table(node: Node, table: Table,
         try:
             node.declare_parameter(name, value, descriptor_for(name, spec))
         except InvalidParameterTypeException as err:
-            hint = ' (a double needs a decimal point: write 5.0, not 5)' \
-                if parameter_type(spec) in (Parameter.Type.DOUBLE,
-                                            Parameter.Type.DOUBLE_ARRAY) else ''
+            kind = parameter_type(spec)
+            hint = ''
+            if kind in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY):
+                hint = ' (a double needs a decimal point: write 5.0, not 5)'
+            elif kind == Parameter.Type.STRING:
+                hint = f' (quote it: -p "{name}:=\'<text>\'")'
             raise EbacValueError(name, f'{err}{hint}') from err
         except InvalidParameterValueException as err:
             raise EbacValueError(name, str(err)) from err
