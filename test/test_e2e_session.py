@@ -37,6 +37,8 @@ REPO = Path(__file__).resolve().parent.parent
 #: Wall time of the lockstep session test (the issue's 10 minutes: EBAC_SESSION_TEST_S=600).
 SESSION_S = float(os.environ.get('EBAC_SESSION_TEST_S', '60'))
 SHUTDOWN_REPEATS = int(os.environ.get('EBAC_SHUTDOWN_REPEATS', '5'))
+#: The real-time session's launch argument loop_cpu ('' = the launch's default, no pinning).
+REALTIME_LOOP_CPU = os.environ.get('EBAC_SESSION_LOOP_CPU', '')
 EXIT_TIMEOUT_S = 20.0
 DONE_RE = re.compile(r'done: (\d+) samples in [0-9.]+ s.*?(\d+) missed, (\d+) stalls, '
                      r'(\d+) unsolicited')
@@ -267,7 +269,7 @@ def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, 
     """The launch's default mode: no sample waits for its command past the next tick."""
     env = procutil.with_repo_path(ros_env)
     plan = plan_session(preset='paper', mode='realtime', duration_s='1e6', record='true',
-                        output_dir=str(tmp_path / 'bags'))
+                        output_dir=str(tmp_path / 'bags'), loop_cpu=REALTIME_LOOP_CPU)
     session, set_results, loop_log, done = _run_with_client(plan, env, tmp_path)
     samples, missed, stalls, unsolicited = (int(g) for g in done.groups())
     skipped = int(re.search(r'(\d+) skipped \(late timer\)', loop_log).group(1))
@@ -277,7 +279,7 @@ def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, 
                     for _, m in topics['/ebac_controller/state']]
     print(f'real-time session: {samples} samples in {SESSION_S:g} s, {missed} without their '
           f'command at the next tick, {skipped} skipped (tick reached late), {len(set_results)} '
-          'gain changes')
+          f'gain changes, loop_cpu {REALTIME_LOOP_CPU or "-"}')
     # Every published sample is in the bag from the first on (the recorder, stopped by the same
     # SIGINT, may miss the last tens of ms), each with the controller's answer to it; and the
     # command of each came back before the next tick (the composed loop hands it over by a call).
