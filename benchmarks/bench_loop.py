@@ -797,7 +797,8 @@ def composed_main(args, log):
         print(f'  {loop}: {rate[loop] / rate["pingpong_2proc"]:.2f}x the two-process '
               f'ping-pong; loop process CPU {per_sample:.0f} us per sample{split}; CPU of the '
               'last run: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items())
-              + f' (processes together {total:.0f} % of the 200 % two cores have)')
+              + f' (processes together {total:.0f} % of {100 * (os.cpu_count() or 1)} %, '
+              'all cores)')
     verdict = 'meets' if out['ratio_composed_to_2proc_pingpong'] >= 1.0 else 'misses'
     print(f'  composed / two-process ping-pong = {out["ratio_composed_to_2proc_pingpong"]:.2f} '
           f'({verdict} the 1.0x target)')

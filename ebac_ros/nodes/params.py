@@ -80,7 +80,7 @@ def _type_reason(name: str, expected: Parameter.Type, got: Parameter.Type, value
     elif expected == Parameter.Type.DOUBLE_ARRAY and got == Parameter.Type.INTEGER_ARRAY:
         reason += ' (write every entry with a decimal point, e.g. 0.0)'
     elif expected == Parameter.Type.STRING:
-        reason += f' (quote it: -p "{name}:=\'{value}\'")'
+        reason += f" (quote it to make it a string: '{value}')"
     return reason
 
 
