@@ -111,6 +111,8 @@ def test_rclpy_alone_refuses_a_wrong_type_without_naming_it(context):
     ('alpha', math.inf, ('alpha', 'finite')),
     ('k_pf', -1.0, ('k_pf', 'minimum')),
     ('law', 'adaptive', ('law', 'ebac, fixed')),
+    ('law', 1, ('law', 'expected a string, got an integer 1',
+                "quote it to make it a string: '1'")),
     ('joints', ['a', 'b'], ('joints', 'read-only')),
 ])
 def test_a_bad_request_is_refused_by_name_and_changes_nothing(node, name, value, words):
