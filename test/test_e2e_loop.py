@@ -266,7 +266,6 @@ def test_loop_cpu_keeps_its_cpu_for_the_loop_thread_and_moves_the_readers_off_it
     env = procutil.with_repo_path(ros_env)
     allowed = sorted(os.sched_getaffinity(0))
     loop_cpu = allowed[-1]
-    others = ','.join(str(c) for c in allowed[:-1])   # one range for adjacent CPUs, else a list
     plan = plan_session(preset='paper', mode='realtime', duration_s='3.0', record='true',
                         output_dir=str(tmp_path / 'bags'), loop_cpu=str(loop_cpu))
     procs = _start(plan, env, tmp_path)
@@ -284,7 +283,7 @@ def test_loop_cpu_keeps_its_cpu_for_the_loop_thread_and_moves_the_readers_off_it
             assert len(threads) > 3      # the middleware's threads, not the main one alone
             listed = {c for text in threads.values() for part in text.split(',')
                       for c in _cpu_range(part)}
-            assert listed == set(allowed[:-1]), (name, threads, others)
+            assert listed == set(allowed[:-1]), (name, threads)
         assert loop.wait(timeout=60.0) == 0
     finally:
         for proc in procs.values():
