@@ -7,7 +7,7 @@ privilege, unlike SCHED_FIFO. Linux only: elsewhere a pin is refused with a reas
 """
 
 import os
-from typing import FrozenSet, Iterable, Optional, Tuple
+from typing import Any, FrozenSet, Iterable, Optional, Tuple
 
 from ebac_ros.core.errors import EbacValueError
 
@@ -102,7 +102,7 @@ def _this_thread() -> int:
     return int(getattr(os, 'gettid', os.getpid)())
 
 
-def pin_to(text: str, logger: object) -> None:
+def pin_to(text: str, logger: Any) -> None:
     """
     Pin this process to the CPUs of ``text`` (``''``: leave it) and log it on ``logger``.
 
@@ -115,7 +115,7 @@ def pin_to(text: str, logger: object) -> None:
     try:
         threads = pin_process(cpus)
     except OSError as err:
-        getattr(logger, 'warning')(f'cpus {text}: the OS refused the affinity ({err}); the '
-                                   'process runs on any CPU')
+        logger.warning(f'cpus {text}: the OS refused the affinity ({err}); the process runs '
+                       'on any CPU')
         return
-    getattr(logger, 'info')(f'pinned to CPU {format_cpu_list(cpus)} ({threads} threads)')
+    logger.info(f'pinned to CPU {format_cpu_list(cpus)} ({threads} threads)')
