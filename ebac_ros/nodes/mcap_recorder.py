@@ -23,7 +23,7 @@ from typing import Any, Dict, List, Optional, Set
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
-from ebac_ros.cpus import cpu_list_reason, pin_to
+from ebac_ros.cpus import pin_to
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe
 from ebac_ros.nodes.message_types import message_class
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
@@ -88,11 +88,8 @@ class McapRecorder(Node):
         except InvalidParameterTypeException:
             raise EbacValueError('cpus', 'a CPU list is a string: quote it, -p "cpus:=\'1\'"') \
                 from None
-        cpus = str(self.get_parameter('cpus').value)
-        why = cpu_list_reason(cpus)
-        if why is not None:
-            raise EbacValueError('cpus', why)
-        pin_to(cpus, self.get_logger())
+        # A list the process cannot use raises EbacValueError naming cpus (exit 2).
+        pin_to(str(self.get_parameter('cpus').value), self.get_logger())
 
         self._wanted: List[str] = list(self.get_parameter('topics').value)
         compression = str(self.get_parameter('compression').value)
