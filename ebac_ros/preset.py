@@ -149,6 +149,10 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                      '[feedback_joint]', read_only=True),
         'state_timeout_s': ParamSpec(0.1, 'Real time: a joint state older than this is missing '
                                      'and the command goes to 0 (s)', 1e-4, 10.0),
+        'max_state_age_s': ParamSpec(0.02, 'A joint state older than this when its command is '
+                                     'computed (node clock minus its stamp) gets the safe '
+                                     'command 0.0 and a diagnostic, never a late answer (s)',
+                                     1e-4, 10.0),
         'stability_guard': ParamSpec(True, 'Refuse a set of gains or laws that puts a '
                                      'frozen-time pole of the loop on or right of the imaginary '
                                      'axis for an error in [-E, E] (E = guard_error_range)'),

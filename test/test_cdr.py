@@ -193,9 +193,10 @@ def test_loop_writers_equal_the_message_functions():
     # Field by field: rclpy's own serialization leaves alignment padding unset.
     assert ours == ref
     out = ControlOutput(e=0.1, k_p=70.2, k_v=5.4, u=0.3, v=0.7, r=1.0, y=0.9)
-    state = deserialize_message(conv.control_output_to_state_bytes(out, 9, 0.01, -0.2),
+    stats = (0.0012, 3e-5, 0.001, 4.0)
+    state = deserialize_message(conv.control_output_to_state_bytes(out, 9, 0.01, -0.2, stats),
                                 JointState)
-    assert state == conv.control_output_to_state_msg(out, 9, 0.01, -0.2)
+    assert state == conv.control_output_to_state_msg(out, 9, 0.01, -0.2, stats=stats)
     command = deserialize_message(conv.command_bytes((0.25, 0.0)), Float64MultiArray)
     assert list(command.data) == [0.25, 0.0]
 

@@ -102,14 +102,16 @@ def test_a_sample_gets_the_core_command_and_a_stamped_state(harness):
         assert getattr(state, name) == float(getattr(expected, name))
 
 
-def test_the_profile_is_evaluated_at_the_message_stamp(context):
+def test_the_step_counts_from_the_first_sample_of_the_run(context):
+    # Real-time stamps are wall clock: step_time_s is a time of the run, from its first sample.
     h = Harness(context, [Parameter('step_time_s', value=0.01),
                           Parameter('step_final', value=0.5)])
     try:
-        h.sample(9_000_000, 0.0, 0.0)
-        h.sample(10_000_000, 0.0, 0.0)
+        for stamp_ns in (9_000_000, 18_000_000, 19_000_000):
+            h.sample(stamp_ns, 0.0, 0.0)
         assert h.wait_state(9_000_000).r == 0.0
-        assert h.wait_state(10_000_000).r == 0.5
+        assert h.wait_state(18_000_000).r == 0.0
+        assert h.wait_state(19_000_000).r == 0.5
     finally:
         h.close()
 

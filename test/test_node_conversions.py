@@ -96,15 +96,20 @@ def test_effort_may_be_empty():
 def test_controller_state_round_trip(paper):
     _, params = paper
     out = evaluate(params, 1.0, 0.005, 0.2)
-    msg = conv.control_output_to_state_msg(out, 42_000_000, 0.005, 0.2)
-    assert list(msg.name) == ['e', 'k_p', 'k_v', 'u', 'v', 'r', 'y', 'x3', 'x4']
+    msg = conv.control_output_to_state_msg(out, 42_000_000, 0.005, 0.2,
+                                           stats=(0.0012, 3e-5, 0.001, 4.0))
+    assert list(msg.name) == ['e', 'k_p', 'k_v', 'u', 'v', 'r', 'y', 'x3', 'x4', 'state_age_s',
+                              'execution_time_s', 'periodicity_s', 'dropped_states']
+    assert list(msg.position)[-4:] == [0.0012, 3e-5, 0.001, 4.0]
+    assert conv.state_age_s(conv.control_output_to_state_bytes(
+        out, 42_000_000, 0.005, 0.2, (0.0012, 3e-5, 0.001, 4.0))) == 0.0012
     assert conv.state_msg_link_state(msg) == (0.005, 0.2)
     assert len(msg.velocity) == 0 and len(msg.effort) == 0
     assert conv.stamp_to_ns(msg.header.stamp) == 42_000_000
     back = conv.state_msg_to_control_output(msg)
     for name in conv.STATE_NAMES:
         assert getattr(back, name) == float(getattr(out, name))
-    msg.position = list(msg.position)[:-1]
+    msg.name, msg.position = list(msg.name)[:9], list(msg.position)[:8]
     with pytest.raises(conv.MessageError):
         conv.state_msg_link_state(msg)
     msg.name, msg.position = list(msg.name)[:7], list(msg.position)[:6]

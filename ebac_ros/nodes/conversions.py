@@ -16,6 +16,7 @@ any other message takes that exact path, so both accept and refuse the same mess
 
 from dataclasses import dataclass
 import math
+import struct
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
@@ -24,7 +25,8 @@ from ebac_ros.core.errors import EbacError
 from ebac_ros.core.poles import dominant_pair_of
 from ebac_ros.wire import cdr
 from ebac_ros.wire.topics import (  # noqa: F401  (also the names users of this module know)
-    DOMINANT_NAMES, JOINT_NAMES, LINK_JOINT, MOTOR_JOINT, STATE_NAMES, STATE_RECORD_NAMES)
+    DOMINANT_NAMES, JOINT_NAMES, LINK_JOINT, MOTOR_JOINT, STATE_FULL_NAMES, STATE_NAMES,
+    STATE_RECORD_NAMES)
 from geometry_msgs.msg import Point
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -357,31 +359,55 @@ class FeedbacksReader:
 
 # -- controller state ---------------------------------------------------------------------------
 
+#: No timing figures (a record made outside a loop): every statistic NaN.
+NO_STATS = (math.nan,) * len(STATE_FULL_NAMES[len(STATE_RECORD_NAMES):])
+
+
 def control_output_to_state_msg(out: ControlOutput, stamp_ns: int, x3: float, x4: float,
-                                msg: Optional[JointState] = None) -> JointState:
+                                msg: Optional[JointState] = None,
+                                stats: Sequence[float] = NO_STATS) -> JointState:
     """
     Return the ``~/state`` record of one controller evaluation, stamped with its sample.
 
-    ``x3``, ``x4`` are the link angle and rate the evaluation used. ``msg``, when given, is
-    filled in place and returned (the controller reuses one message).
+    ``x3``, ``x4`` are the link angle and rate the evaluation used, ``stats`` the cycle's
+    timing (:data:`ebac_ros.wire.topics.STATE_STATS_NAMES`). ``msg``, when given, is filled in
+    place and returned (the controller reuses one message).
     """
     if msg is None:
         msg = JointState()
-        msg.name = list(STATE_RECORD_NAMES)
+        msg.name = list(STATE_FULL_NAMES)
     set_stamp(msg.header.stamp, stamp_ns)
-    msg.position = [float(getattr(out, name)) for name in STATE_NAMES] + [float(x3), float(x4)]
+    msg.position = ([float(getattr(out, name)) for name in STATE_NAMES] + [float(x3), float(x4)]
+                    + [float(s) for s in stats])
     return msg
 
 
-#: The ``~/state`` layout (names :data:`STATE_RECORD_NAMES`, values in position).
-STATE_LAYOUT = cdr.JointStateLayout(STATE_RECORD_NAMES, len(STATE_RECORD_NAMES), 0, 0)
+#: The ``~/state`` layout (names :data:`STATE_FULL_NAMES`, values in position).
+STATE_LAYOUT = cdr.JointStateLayout(STATE_FULL_NAMES, len(STATE_FULL_NAMES), 0, 0)
+_MARKER = 0.1234567890123
+_MARKED = STATE_LAYOUT.pack(0, (0.0,) * len(STATE_RECORD_NAMES) + (_MARKER,) * len(NO_STATS))
+#: Size of a (little-endian) ``~/state`` record of this package's controller.
+STATE_RECORD_BYTES = len(_MARKED)
+#: Byte offset of its first statistic, ``state_age_s`` (:func:`state_age_s`).
+STATE_AGE_OFFSET = _MARKED.find(struct.pack('<d', _MARKER))
+
+
+def state_age_s(data: bytes) -> float:
+    """
+    Return the ``state_age_s`` of a serialized ``~/state`` record; NaN if not of that layout.
+
+    A read at a fixed offset, cheap enough for every record at 1 kHz.
+    """
+    if len(data) != STATE_RECORD_BYTES or not data[1] & 1:
+        return math.nan
+    return float(struct.unpack_from('<d', data, STATE_AGE_OFFSET)[0])
 
 
 def control_output_to_state_bytes(out: ControlOutput, stamp_ns: int, x3: float,
-                                  x4: float) -> bytes:
+                                  x4: float, stats: Sequence[float] = NO_STATS) -> bytes:
     """Return :func:`control_output_to_state_msg`'s message serialized."""
     return STATE_LAYOUT.pack(stamp_ns, (out.e, out.k_p, out.k_v, out.u, out.v, out.r, out.y,
-                                        x3, x4))
+                                        x3, x4, *stats))
 
 
 def named_values(msg: JointState, names: Sequence[str]) -> Dict[str, float]:

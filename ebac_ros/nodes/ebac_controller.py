@@ -10,8 +10,14 @@ left half plane; its model is the ``model_node``'s ``~/config`` record, and a se
 a worker process (:mod:`ebac_ros.nodes.guard_worker`) so that it never holds the loop.
 ``feedback_joints`` pairs a feedback joint with each entry of ``joints``: one E-BAC per pair.
 
-Faults never stop the node: a malformed or stale joint state gets the safe command 0.0 and a
-diagnostic, an error equation without a real root the fixed-gain law for that sample.
+Read-update-write, as ros2_control: each cycle answers the newest joint state queued and counts
+the older ones as dropped; a state older than ``max_state_age_s`` gets the safe command. Each
+``~/state`` record carries the cycle's timing (state age, execution time, periodicity, dropped
+count); ``/diagnostics`` summarises it. The built-in step counts from the run's first sample
+(:class:`ebac_ros.core.reference.RunReference`), restarted after a reset or a pause.
+
+Faults never stop the node: a malformed, stale or too old joint state gets the safe command 0.0
+and a diagnostic, an error equation without a real root the fixed-gain law for that sample.
 """
 
 import dataclasses
@@ -25,13 +31,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import EbacParams, evaluate_sample_or_fixed, LoopModel, StepProfile
 from ebac_ros.core.errors import EbacError, EbacValueError
 from ebac_ros.core.guard import find_unstable_point, GuardFinding
+from ebac_ros.core.reference import RunReference
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
 from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.param_thread import ParameterThread
 from ebac_ros.nodes.params import (check_parameters, ConfigPublisher, merged_values, read_all,
                                    TableParameters)
-from ebac_ros.nodes.qos import COMMAND_QOS, CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS
+from ebac_ros.nodes.qos import (COMMAND_QOS, CONFIG_QOS, CONTROL_INPUT_QOS, DATA_QOS,
+                                DIAGNOSTICS_QOS)
 from ebac_ros.preset import build_controller, build_profile, model_from_record, PARAMETERS
 from ebac_ros.wire import topics
 from ebac_ros.wire.config import config_topic, full_node_name, parse_config
@@ -48,6 +56,9 @@ TABLE = PARAMETERS[NODE_NAME]
 DIAGNOSTICS_PERIOD_S = 1.0
 STALENESS_TICKS = 4
 EVENT_DIAGNOSTICS_MIN_S = 0.2
+#: A state age beyond this (s) means the stamps are not on this node's clock (e.g. simulated
+#: stamps read with the wall clock): ages are then not judged, and the node says so once.
+CLOCK_MISMATCH_S = 1e5
 #: Parameters whose change the stability guard judges (the gains, the laws, the range).
 GUARDED = frozenset({'law', 'alpha', 'beta', 'k_pf', 'k_vf', 'kp_law', 'kv_law', 'step_initial',
                      'step_final', 'stability_guard', 'guard_error_range'})
@@ -126,6 +137,11 @@ class EbacController(TableParameters, Node):
         self._feedback_joint = feedback[0]
         self._reference = float(self._values['step_initial'])
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # Ages are taken on the node clock: simulated time under use_sim_time (a lockstep
+        # /clock never runs ahead of the samples), else the system clock the stamps use.
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._run_reference = RunReference(self._config.profile,
+                                           stamps_are_run_time=self._sim_time)
 
         self._command_pub = self.create_publisher(Float64MultiArray, topics.COMMANDS,
                                                   COMMAND_QOS)
@@ -134,10 +150,11 @@ class EbacController(TableParameters, Node):
             DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         # Bytes in and out on the loop's topics (conversions: the CDR layouts and why).
         # One E-BAC (the contract's single joint) or one per feedback joint, each its own path.
-        on_joint_state = self._on_joint_state if len(feedback) == 1 else self._on_joint_states
-        self._sample_callback = shutdown_safe(self, on_joint_state)
+        self._on_sample = self._on_joint_state if len(feedback) == 1 else self._on_joint_states
+        self._sample_callback = shutdown_safe(self, self._on_sample)
         self._joint_state_sub: Optional[Any] = self.create_subscription(
-            JointState, topics.JOINT_STATES, self._sample_callback, DATA_QOS, raw=True)
+            JointState, topics.JOINT_STATES, shutdown_safe(self, self._on_subscribed_sample),
+            CONTROL_INPUT_QOS, raw=True)
         # The composed loop takes each command back by a call too (send_commands_to).
         self._command_sink: Optional[Callable[[bytes], Any]] = None
         self._feedback_reader = conv.FeedbackReader(self._feedback_joint)
@@ -164,6 +181,12 @@ class EbacController(TableParameters, Node):
             DIAGNOSTICS_PERIOD_S, shutdown_safe(self, self._on_diagnostics_timer),
             clock=self._steady)
 
+        self._dropped = 0
+        self._too_old = 0
+        self._ages_ok = True
+        self._last_cycle_ns = 0
+        self._window: List[Tuple[float, float, float]] = []   # (age, execution, period) in s
+        self._timing: Dict[str, float] = {}
         self._received = 0
         self._received_at_tick = 0
         self._idle_ticks = 0
@@ -269,11 +292,15 @@ class EbacController(TableParameters, Node):
 
     def _on_model_config(self, msg: String) -> None:
         try:
-            model = model_from_record(parse_config(msg.data).parameters)
+            record = parse_config(msg.data)
+            model = model_from_record(record.parameters)
         except (EbacError, ValueError, TypeError) as err:
             self.get_logger().error(f'stability guard: could not use {self._model_topic}: '
                                     f'{err}')
             return
+        if self._model is not None and record.stamp_ns == 0:
+            # The model node was reset (joint_sim's ~/reset): the run starts again.
+            self._run_reference.reset()
         self._model = model
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
         # Once, on the loop's executor thread: judged here (2.5 ms), not by the worker (its start).
@@ -291,6 +318,7 @@ class EbacController(TableParameters, Node):
                                      record_body=self._config_pub.body(_record(values)))
         self._values = values
         self._config = config
+        self._run_reference.set_profile(config.profile)
         self.get_logger().info(
             'parameters set: ' + ', '.join(f'{p.name} = {p.value!r}' for p in params))
 
@@ -302,8 +330,37 @@ class EbacController(TableParameters, Node):
             self._event_diagnostic(DiagnosticStatus.WARN,
                                    f'ignored non-finite reference {msg.data}')
 
+    def _on_subscribed_sample(self, data: bytes) -> None:
+        """
+        Answer the newest joint state queued; count the older ones as dropped.
+
+        The executor hands over one message; whatever else the subscription holds by now is
+        newer, so it is taken too and only the last one is answered (read-update-write). In
+        lockstep one sample is in flight at a time, so every sample is answered.
+        """
+        sub = self._joint_state_sub
+        if sub is not None:
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    data = taken[0]
+                    self._dropped += 1
+                    self._received += 1
+        self._on_sample(data)
+
     def _read_sample(self, config: ControllerConfig, reader: Any, data: bytes) -> Any:
-        """Return (stamp_ns, x3, x4, r) of a joint state; None (safe command sent) if malformed."""
+        """
+        Return (stamp_ns, x3, x4, stats) of a joint state, or None (safe command sent).
+
+        None for a malformed state and for one older than ``max_state_age_s``. ``stats`` are
+        the cycle's age, start (ns, monotonic) and periodicity; the reference follows with
+        :meth:`_reference_of` once x3 is known.
+        """
+        start_ns = time.perf_counter_ns()
+        period_s = (start_ns - self._last_cycle_ns) * 1e-9 if self._last_cycle_ns else math.nan
+        self._last_cycle_ns = start_ns
         self._received += 1
         try:
             sample = reader.read(data)
@@ -313,13 +370,44 @@ class EbacController(TableParameters, Node):
             self._event_diagnostic(DiagnosticStatus.WARN,
                                    f'malformed joint state, command 0.0: {err}')
             return None
+        stamp_ns = sample[0]
+        now_ns = self.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
+        age_s = (now_ns - stamp_ns) * 1e-9
+        if abs(age_s) > CLOCK_MISMATCH_S:
+            if self._ages_ok:
+                self._ages_ok = False
+                self.get_logger().warning(
+                    f'joint state stamps are {age_s:.3g} s from this node\'s clock (simulated '
+                    'stamps without use_sim_time?): state ages are not judged')
+            age_s = math.nan
+        elif age_s > float(self._values['max_state_age_s']):
+            self._too_old += 1
+            self._publish_safe()
+            self._event_diagnostic(
+                DiagnosticStatus.WARN, f'joint state {age_s * 1e3:.1f} ms old (max_state_age_s '
+                f'{float(self._values["max_state_age_s"]):g}): command 0.0')
+            return None
         if config is not self._announced:
             # The record of a change carries the first sample it acts on.
             self._announced = config
             self._config_pub.publish_body(
-                config.record_body or self._config_pub.body(_record(config.values)), sample[0])
-        r = config.profile.value(sample[0] * 1e-9) if config.use_profile else self._reference
-        return (*sample, r)
+                config.record_body or self._config_pub.body(_record(config.values)), stamp_ns)
+        return (*sample, (age_s, start_ns, period_s))
+
+    def _reference_of(self, config: ControllerConfig, stamp_ns: int, x3: float) -> float:
+        if not config.use_profile:
+            return self._reference
+        reference = self._run_reference
+        k_p_zero = (config.params.kp.value_at(0.0, config.params.k_pf, config.params.alpha)
+                    if reference.pending == 'resume' else 0.0)
+        return reference.value(stamp_ns, x3, k_p_zero)
+
+    def _cycle_stats(self, stats: Tuple[float, int, float]) -> Tuple[float, float, float, float]:
+        """Return the record's statistics (STATE_STATS_NAMES) of a cycle that ends now."""
+        age_s, start_ns, period_s = stats
+        execution_s = (time.perf_counter_ns() - start_ns) * 1e-9
+        self._window.append((age_s, execution_s, period_s))
+        return (age_s, execution_s, period_s, float(self._dropped))
 
     def _evaluation_failed(self, err: Exception) -> None:
         self._publish_safe()
@@ -334,7 +422,8 @@ class EbacController(TableParameters, Node):
         sample = self._read_sample(config, self._feedback_reader, data)
         if sample is None:
             return
-        stamp_ns, x3, x4, r = sample
+        stamp_ns, x3, x4, stats = sample
+        r = self._reference_of(config, stamp_ns, x3)
         try:
             out, fixed = evaluate_sample_or_fixed(config.params, r, x3, x4, config.fallback)
         except (EbacError, ArithmeticError, ValueError) as err:
@@ -344,7 +433,8 @@ class EbacController(TableParameters, Node):
             self._fallbacks += 1
             self._fixed_gains_used(stamp_ns)
         self._publish_command(float(out.v), config.n_joints)
-        self._state_pub.publish(conv.control_output_to_state_bytes(out, stamp_ns, x3, x4))
+        self._state_pub.publish(conv.control_output_to_state_bytes(
+            out, stamp_ns, x3, x4, self._cycle_stats(stats)))
         self._samples += 1
 
     def _on_joint_states(self, data: bytes) -> None:
@@ -353,7 +443,8 @@ class EbacController(TableParameters, Node):
         sample = self._read_sample(config, self._feedbacks_reader, data)
         if sample is None:
             return
-        stamp_ns, x3s, x4s, r = sample
+        stamp_ns, x3s, x4s, stats = sample
+        r = self._reference_of(config, stamp_ns, x3s[0])
         outputs = []
         fixed_any = False
         try:
@@ -369,8 +460,8 @@ class EbacController(TableParameters, Node):
         if fixed_any:
             self._fixed_gains_used(stamp_ns)
         self._send_command(conv.command_bytes([float(out.v) for out in outputs]))
-        self._state_pub.publish(
-            conv.control_output_to_state_bytes(outputs[0], stamp_ns, x3s[0], x4s[0]))
+        self._state_pub.publish(conv.control_output_to_state_bytes(
+            outputs[0], stamp_ns, x3s[0], x4s[0], self._cycle_stats(stats)))
         self._samples += 1
 
     def _publish_command(self, v: float, n_joints: int) -> None:
@@ -426,17 +517,25 @@ class EbacController(TableParameters, Node):
         self._stale_commands += 1
         if not self._stale:
             self._stale = True
+            self._run_reference.resume()       # the next state starts the run anew
             timeout_s = float(self._values['state_timeout_s'])
             self._event_diagnostic(DiagnosticStatus.ERROR,
                                    f'no joint state for more than {timeout_s:g} s: command 0.0')
 
     # -- diagnostics -----------------------------------------------------------------------
     def _on_diagnostics_timer(self) -> None:
-        counts = (self._malformed, self._fallbacks, self._stale_commands)
+        counts = (self._malformed, self._fallbacks, self._stale_commands, self._too_old)
+        window, self._window = self._window, []
+        self._timing = timing_summary(window)
         if self._stale:
             level = DiagnosticStatus.ERROR
         elif counts != self._reported:
             level = DiagnosticStatus.WARN
+        elif self._timing.get('state_age_p99_ms', 0.0) > 500.0 * float(
+                self._values['max_state_age_s']):
+            level = DiagnosticStatus.WARN
+            self._last_problem = (f'state age p99 {self._timing["state_age_p99_ms"]:.2f} ms is '
+                                  'over half of max_state_age_s')
         else:
             level = DiagnosticStatus.OK
         self._reported = counts
@@ -464,6 +563,11 @@ class EbacController(TableParameters, Node):
             KeyValue(key='malformed_joint_states', value=str(self._malformed)),
             KeyValue(key='fixed_gain_fallbacks', value=str(self._fallbacks)),
             KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
+            KeyValue(key='dropped_states', value=str(self._dropped)),
+            KeyValue(key='too_old_states', value=str(self._too_old)),
+            KeyValue(key='state_ages', value='judged' if self._ages_ok else
+                     'not judged: the stamps are not on this node\'s clock'),
+            *(KeyValue(key=key, value=f'{value:.4g}') for key, value in self._timing.items()),
             KeyValue(key='law', value=p.law),
             KeyValue(key='k_pf', value=f'{p.k_pf:g}'),
             KeyValue(key='k_vf', value=f'{p.k_vf:g}'),
@@ -481,6 +585,26 @@ class EbacController(TableParameters, Node):
             return 'off'
         return f'on, model from {self._model_topic}' if self._model is not None else \
             f'on, no model yet ({self._model_topic})'
+
+
+def timing_summary(window: List[Tuple[float, float, float]]) -> Dict[str, float]:
+    """
+    Return the percentiles of a diagnostics period's cycle timing, in ms (empty: no cycle).
+
+    Keys ``state_age_p50_ms``, ``state_age_p99_ms``, ``state_age_max_ms`` and likewise
+    ``execution_time_*`` and ``periodicity_*``, as ros2_control names its statistics.
+    """
+    if not window:
+        return {}
+    out: Dict[str, float] = {}
+    for column, name in enumerate(('state_age', 'execution_time', 'periodicity')):
+        values = sorted(row[column] for row in window if row[column] == row[column])
+        if not values:
+            continue
+        for label, q in (('p50', 0.5), ('p99', 0.99)):
+            out[f'{name}_{label}_ms'] = values[min(len(values) - 1, int(q * len(values)))] * 1e3
+        out[f'{name}_max_ms'] = values[-1] * 1e3
+    return out
 
 
 def _command_values(v: float, n_joints: int) -> Tuple[float, ...]:

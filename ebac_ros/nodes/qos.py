@@ -33,6 +33,7 @@ def profile_of(qos: spec.QosSpec) -> QoSProfile:
 
 DATA_QOS = profile_of(spec.DATA)
 COMMAND_QOS = profile_of(spec.COMMAND)
+CONTROL_INPUT_QOS = profile_of(spec.CONTROL_INPUT)
 MONITOR_INPUT_QOS = profile_of(spec.MONITOR_INPUT)
 CLOCK_QOS = profile_of(spec.CLOCK)
 DIAGNOSTICS_QOS = profile_of(spec.DIAGNOSTICS)

@@ -37,6 +37,11 @@ class QosSpec:
 DATA = QosSpec(DATA_DEPTH)
 #: Commands and set-points: /effort_controller/commands, /ebac_controller/reference.
 COMMAND = QosSpec(DATA_DEPTH)
+#: The controller's input, /joint_states as the controller subscribes it: read newest first
+#: (ros2_control's read-update-write: each cycle takes everything queued, answers the newest and
+#: counts the rest as dropped), so the queue is never worked through; it is deep only so that
+#: the dropped count stays exact through a stall of up to a second.
+CONTROL_INPUT = QosSpec(DATA_DEPTH)
 #: The monitor's batched input (/ebac_controller/state): ten seconds of 1 kHz records, so a
 #: monitor whose main thread runs at idle priority loses nothing while the loop has the CPU.
 MONITOR_INPUT = QosSpec(10 * DATA_DEPTH)

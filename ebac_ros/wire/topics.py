@@ -24,5 +24,13 @@ JOINT_NAMES = (MOTOR_JOINT, LINK_JOINT)
 STATE_NAMES = ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')
 #: The ``~/state`` record: the evaluation and the x3, x4 it used.
 STATE_RECORD_NAMES = STATE_NAMES + ('x3', 'x4')
+#: The loop's own timing, per cycle, after the evaluation in the controller's ``~/state``
+#: (ros2_control's controller statistics): the age of the joint state the command answers
+#: (node clock - its stamp), the evaluation's execution time, the period actually kept
+#: (periodicity: wall time since the previous cycle) and the joint states dropped so far
+#: because a newer one was there (read-update-write answers the newest only).
+STATE_STATS_NAMES = ('state_age_s', 'execution_time_s', 'periodicity_s', 'dropped_states')
+#: Every name of the controller's ``~/state`` record, in order.
+STATE_FULL_NAMES = STATE_RECORD_NAMES + STATE_STATS_NAMES
 #: The ``~/dominant`` record of the monitor.
 DOMINANT_NAMES = ('zeta', 'wn_rad_s', 'bandwidth_rad_s', 'bandwidth_3db_rad_s', 'margin_rad_s')
