@@ -174,6 +174,9 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                      'analysed', read_only=True),
         'warn_margin_rad_s': ParamSpec(1.0, 'WARN when the stability margin is below this',
                                        0.0, 1e6),
+        'input_timeout_s': ParamSpec(0.5, 'Wall time without a controller record after which '
+                                     'the level is STALE: the poles describe a loop that is '
+                                     'not heard from (s)', 0.01, 60.0),
         'idle_priority': ParamSpec(True, 'Run the analysis thread at idle priority (Linux '
                                    'SCHED_IDLE): it takes only CPU the control loop leaves',
                                    read_only=True),

@@ -60,7 +60,7 @@ LOST_WARN_PERIOD_S = 10.0
 READERS_TIMEOUT_S = 5.0
 
 _LEVEL_WORDS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
-                DiagnosticStatus.ERROR: 'ERROR'}
+                DiagnosticStatus.ERROR: 'ERROR', DiagnosticStatus.STALE: 'STALE'}
 
 
 class DpmMonitor(TableParameters, Node):
@@ -122,6 +122,7 @@ class DpmMonitor(TableParameters, Node):
         self._controller_state_sub: Any = None
         self._last_sequence: Optional[int] = None
         self._lost = 0
+        self._last_input_s: Optional[float] = None   # monotonic time of the last record taken
         self._input_timer = self._make_input_timer()
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -244,6 +245,7 @@ class DpmMonitor(TableParameters, Node):
                 if taken is None:
                     return
                 data, info = taken
+                self._last_input_s = time.monotonic()
                 sequence = info.get('publication_sequence_number')
                 if isinstance(sequence, int):
                     last = self._last_sequence
@@ -319,10 +321,23 @@ class DpmMonitor(TableParameters, Node):
     def _on_diagnostics_timer(self) -> None:
         self._publish_diagnostic()
 
+    def _input_silence_s(self) -> float:
+        """Return the wall time since the last controller record was taken (0 before any)."""
+        if self._last_input_s is None:
+            return 0.0
+        return time.monotonic() - self._last_input_s
+
     def _publish_diagnostic(self) -> None:
         report = self._last_report
         level = self._level
-        if report is None:
+        silence_s = self._input_silence_s()
+        if silence_s > float(self._values['input_timeout_s']):
+            # The last poles describe a loop that is not heard from: say so, not 'stable'.
+            level = DiagnosticStatus.STALE
+            message = (f'no controller record for {silence_s:.1f} s (input_timeout_s '
+                       f'{float(self._values["input_timeout_s"]):g}); the last report is of the '
+                       'sample at the header stamp')
+        elif report is None:
             message = 'no sample yet'
         else:
             d = report.dominant
@@ -341,6 +356,7 @@ class DpmMonitor(TableParameters, Node):
             KeyValue(key='controller_node', value=self._controller_node),
             KeyValue(key='pole_model', value=str(self._values['pole_model'])),
             KeyValue(key='last_problem', value=self._last_problem),
+            KeyValue(key='input_silence_s', value=f'{silence_s:.3f}'),
         ]
         if report is not None:
             status.values.append(KeyValue(key='margin_rad_s', value=f'{report.margin_rad_s:g}'))

@@ -46,8 +46,6 @@ TABLE = PARAMETERS[NODE_NAME]
 DIAGNOSTICS_PERIOD_S = 1.0
 #: Send times kept for matching commands to samples (a command later than this is unmatched).
 SENT_RING = 256
-#: Samples without a command after which real time stops waiting for their commands.
-RESYNC_SAMPLES = 100
 #: Least wall time between two immediate (event) diagnostics, so a bad publisher cannot flood.
 EVENT_DIAGNOSTICS_MIN_S = 0.2
 WAIT_LOG_PERIOD_S = 5.0
@@ -190,6 +188,9 @@ class JointSim(TableParameters, Node):
         self._republished = 0
         self._latency = LatencyHistogram()
         self._lateness = LatencyHistogram()
+        # Real time: samples between the one the held command answers and the one it drives,
+        # in sample periods (0 = as lockstep), counted on every tick.
+        self._applied_delay = LatencyHistogram()
         self._next_tick_s = 0.0
         self._sent_ns = [0] * SENT_RING
         self._samples = 0
@@ -242,11 +243,19 @@ class JointSim(TableParameters, Node):
     # -- callbacks -------------------------------------------------------------------------
     def _on_command(self, data: bytes) -> None:
         # Every command answers a sample, a rejected one too (the lockstep loop must not wait
-        # because the controller sent NaN); only a good one replaces the held v.
-        if self._answers < self._published:
+        # because the controller sent NaN); only a good one replaces the held v. Lockstep: the
+        # n-th command answers the n-th sample. Real time: the controller answers the newest
+        # state it has, so a command is taken to answer the newest sample published (exact
+        # while the controller keeps up; it counts a late answer as on time otherwise).
+        if not self._lockstep:
+            if self._published > 0:
+                self._latency.add(time.monotonic_ns()
+                                  - self._sent_ns[(self._published - 1) % SENT_RING])
+            self._answers = self._published
+        elif self._answers < self._published:
             self._latency.add(time.monotonic_ns() - self._sent_ns[self._answers % SENT_RING])
             self._answers += 1
-        elif self._lockstep:
+        else:
             # No sample waits: this command answers nothing and must not act on the next one.
             self._unsolicited += 1
             self._event_diagnostic('ignored a command that answers no sample (lockstep)')
@@ -272,6 +281,13 @@ class JointSim(TableParameters, Node):
     def _on_diagnostics_timer(self) -> None:
         counts = (self._missed, self._rejected, self._stale, self._overruns, self._unsolicited)
         problem = counts != self._reported
+        age_s = self._command_age_s()
+        if not self._lockstep and self._started and age_s > float(
+                self._values['command_timeout_s']):
+            # Said with its true age on every report, not the age when it went stale.
+            self._last_problem = (f'no command for {age_s:.3f} s' if math.isfinite(age_s)
+                                  else 'no command yet') + ': drive input 0'
+            problem = True
         self._reported = counts
         if self._stalled_since_s is not None:
             self._publish_diagnostic(DiagnosticStatus.ERROR, self._stall_message())
@@ -306,12 +322,21 @@ class JointSim(TableParameters, Node):
             KeyValue(key='round_trip_p50_ms', value=f'{self._latency.percentile_ms(50):.3f}'),
             KeyValue(key='round_trip_p99_ms', value=f'{self._latency.percentile_ms(99):.3f}'),
             KeyValue(key='round_trip_max_ms', value=f'{self._latency.max_ms():.3f}'),
+            KeyValue(key='command_age_ms', value=f'{self._command_age_s() * 1e3:.3f}'),
+            KeyValue(key='applied_delay_p99_samples',
+                     value=f'{self._applied_delay.percentile_ms(99) * 1e6 / self._dt_ns:.0f}'),
+            KeyValue(key='applied_delay_max_samples',
+                     value=f'{self._applied_delay.max_ms() * 1e6 / self._dt_ns:.0f}'),
         ]
         array = DiagnosticArray(status=[status])
         stamp_ns = (self._sim.step_index * self._dt_ns if self._lockstep
                     else self.get_clock().now().nanoseconds)
         array.header.stamp = conv.ns_to_stamp(stamp_ns)
         self._diagnostics_pub.publish(array)
+
+    def _command_age_s(self) -> float:
+        """Return the wall time since the last command arrived (inf before the first)."""
+        return time.monotonic() - self._command_time_s
 
     # -- sampling --------------------------------------------------------------------------
     def _duration_reached(self) -> bool:
@@ -449,7 +474,10 @@ class JointSim(TableParameters, Node):
             f'{self._stalls} stalls, {self._unsolicited} unsolicited, {self._rejected} rejected '
             f'commands, {self._overruns} skipped (late timer); '
             f'state-to-command round trip {self._latency.describe()}'
-            + ('' if self._lockstep else f'; sample lateness {self._lateness.describe()}'))
+            + ('' if self._lockstep else f'; sample lateness {self._lateness.describe()}; '
+               f'applied command delay p99 '
+               f'{self._applied_delay.percentile_ms(99) * 1e6 / self._dt_ns:.0f}, max '
+               f'{self._applied_delay.max_ms() * 1e6 / self._dt_ns:.0f} samples'))
         path = str(self._values['round_trip_file'])
         if path:
             try:
@@ -595,8 +623,7 @@ class JointSim(TableParameters, Node):
             behind = self._published - self._answers
             if behind > 0:
                 self._missed += 1         # the last sample's command has not arrived
-            if behind > RESYNC_SAMPLES:
-                self._answers = self._published   # a controller that restarted answers anew
+            self._applied_delay.add(behind * self._dt_ns)
             age_s = now_s - self._command_time_s
             if math.isfinite(age_s) and age_s > float(self._values['command_timeout_s']):
                 self._stale += 1

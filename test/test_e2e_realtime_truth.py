@@ -1,0 +1,126 @@
+"""
+Real time with the controller in its own process, two CPU hogs beside it: what must hold.
+
+The launch's real-time session with ``loop:=separate`` (joint_sim, ebac_controller, dpm_monitor
+and mcap_recorder, each a process), or the same loop against a plant of this test's own that
+behaves like ros2_control's joint_state_broadcaster and an effort forward controller (its own
+joint order, an extra joint, wall-clock stamps, the last command held). Checked from the bag
+(read with rosbags): the first step's overshoot equals the lockstep run's (the core's sampled
+simulation) within 1 percentage point, and the controller's dropped-state counter equals the
+joint states the bag holds without a controller record. The state-age percentiles are printed;
+they are benchmark figures (benchmarks/bench_realtime.py), not asserted here.
+"""
+
+from pathlib import Path
+import signal
+import sys
+import time
+
+from ebac_ros.core import simulate_sampled, step_metrics
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
+from ebac_ros.session import plan_session
+import numpy as np
+import procutil
+import pytest
+from test_e2e_session import _bag_of, _read_bag, Session
+
+pytestmark = pytest.mark.e2e
+
+REPO = Path(__file__).resolve().parent.parent
+RUN_S = 6.0
+HOGS = 2
+PLANT = Path(__file__).resolve().parent / 'jsb_plant.py'
+
+
+def start_hogs(env, count=HOGS):
+    """Start ``count`` CPU-bound processes (the test stops them by pid)."""
+    code = 'import signal\nsignal.signal(signal.SIGINT, signal.SIG_DFL)\nwhile True: pass'
+    return [procutil.start_process([sys.executable, '-c', code], env) for _ in range(count)]
+
+
+def _lockstep_overshoot(preset='paper'):
+    values = load_preset(preset)
+    model = build_model(values['joint_sim'])
+    params = build_controller(values['ebac_controller'])
+    run = simulate_sampled(model, params, t_end_s=RUN_S, dt_s=0.001,
+                           profile=build_profile(values['ebac_controller']))
+    return step_metrics(run.t, run.y, 0.0).overshoot_pct
+
+
+def _records(topics):
+    names = list(topics['/ebac_controller/state'][0][1].name)
+    stamps = np.array([conv.stamp_to_ns(m.header.stamp)
+                       for _, m in topics['/ebac_controller/state']])
+    values = np.array([list(m.position) for _, m in topics['/ebac_controller/state']])
+    return stamps, {name: values[:, i] for i, name in enumerate(names)}
+
+
+def _check(topics, joint_topic='/joint_states'):
+    stamps, rec = _records(topics)
+    joint = sorted({conv.stamp_to_ns(m.header.stamp) for _, m in topics[joint_topic]})
+    t_s = (stamps - stamps[0]) * 1e-9
+    first = t_s <= RUN_S
+    metrics = step_metrics(t_s[first], rec["y"][first], 0.0)
+    age_ms = rec['state_age_s'] * 1e3
+    unanswered = [s for s in joint if stamps[0] <= s <= stamps[-1] and s not in set(stamps)]
+    print(f'\nstate age p50 {np.percentile(age_ms, 50):.3f} ms, p99 '
+          f'{np.percentile(age_ms, 99):.3f} ms, max {age_ms.max():.3f} ms; '
+          f'{len(stamps)} records, dropped {int(rec["dropped_states"][-1])}, '
+          f'{len(unanswered)} joint states without a record; overshoot '
+          f'{metrics.overshoot_pct:.4f} %, rise {metrics.rise_time_s:.4f} s')
+    return metrics, int(rec['dropped_states'][-1]) - int(rec['dropped_states'][0]), unanswered
+
+
+def test_separate_loop_under_load_answers_the_newest_state(ros_env, tmp_path):
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='realtime', duration_s=str(RUN_S), record='true',
+                        output_dir=str(tmp_path / 'bags'), loop='separate')
+    hogs = start_hogs(env)
+    session = Session(plan, env, tmp_path)
+    try:
+        assert session.procs['joint_sim'].wait(timeout=120.0) == 0
+        time.sleep(1.0)          # the recorder and the monitor drain
+        session.killpg(signal.SIGINT)
+        codes = session.wait_exit()
+    finally:
+        session.stop()
+        for hog in hogs:
+            procutil.stop_process(hog)
+    assert set(codes.values()) == {0}, codes
+    metrics, dropped, unanswered = _check(_read_bag(_bag_of(tmp_path / 'bags')))
+    assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
+    # Every joint state between the first and the last answer was answered or counted.
+    assert dropped == len(unanswered)
+
+
+def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
+    """The controller, monitor and recorder against hardware-like topics, not joint_sim."""
+    env = procutil.with_repo_path(ros_env)
+    preset = str(REPO / 'config' / 'paper.yaml')
+    node = [sys.executable, '-m']
+    hogs = start_hogs(env)
+    procs = []
+    try:
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', preset,
+            '-p', 'joints:=[arm_motor_joint]', '-p', 'feedback_joint:=arm_link_joint',
+            '-r', '/effort_controller/commands:=/arm_effort_controller/commands'], env))
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', preset], env))
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.mcap_recorder', '--ros-args', '-p',
+            f'output_dir:={tmp_path / "bags"}'], env))
+        plant = procutil.start_process(
+            [sys.executable, str(PLANT), preset, str(RUN_S), '--wait-subscribers', '2'], env)
+        procs.append(plant)
+        assert plant.wait(timeout=120.0) == 0
+        time.sleep(1.0)
+    finally:
+        for proc in reversed(procs):
+            procutil.stop_process(proc)
+        for hog in hogs:
+            procutil.stop_process(hog)
+    metrics, dropped, unanswered = _check(_read_bag(_bag_of(tmp_path / 'bags')))
+    assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
+    assert dropped == len(unanswered)
