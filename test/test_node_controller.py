@@ -1,6 +1,7 @@
 """ebac_controller in-process, with its own rclpy Context: samples, faults, parameter changes."""
 
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ebac_ros.core import evaluate
@@ -281,3 +282,62 @@ def test_the_config_record_names_feedback_joints_only_when_set():
     assert set(_record(values)) == set(values) - {'feedback_joints'}
     values['feedback_joints'] = FEEDBACK_3
     assert _record(values) == values
+
+
+def _now_ns():
+    return time.time_ns()
+
+
+def test_a_state_older_than_max_state_age_gets_the_safe_command_and_no_answer(context):
+    h = Harness(context, [Parameter('max_state_age_s', value=0.01)])
+    try:
+        fresh = _now_ns()
+        h.sample(fresh, 0.004, 0.1)
+        old = _now_ns() - 50_000_000            # 50 ms old when it arrives
+        assert list(h.sample(old, 0.004, 0.1).data) == [0.0]
+        h.spin_for(0.2)
+        stamps = [conv.stamp_to_ns(s.header.stamp) for s in h.states]
+        assert fresh in stamps and old not in stamps
+        assert h.controller._too_old == 1
+        record = h.wait_state(fresh)
+        assert record.v == float(evaluate(PAPER, 1.0, 0.004, 0.1).v)
+    finally:
+        h.close()
+
+
+def test_the_record_carries_the_cycle_timing(context):
+    h = Harness(context)
+    try:
+        stamp = _now_ns()
+        h.sample(stamp, 0.004, 0.1)
+        h.wait_state(stamp)
+        msg = next(s for s in h.states if conv.stamp_to_ns(s.header.stamp) == stamp)
+        values = dict(zip(msg.name, msg.position))
+        assert 0.0 <= values['state_age_s'] < 5.0
+        assert 0.0 < values['execution_time_s'] < 1.0
+        assert values['dropped_states'] == 0.0
+    finally:
+        h.close()
+
+
+def test_after_a_pause_the_step_restarts_from_the_current_output(context):
+    # Bumpless: the first state after the controller went stale starts the run again with
+    # r = K_p(0) x3 (e = 0), and the step to step_final follows step_time_s later.
+    h = Harness(context, [Parameter('state_timeout_s', value=0.05),
+                          Parameter('step_time_s', value=0.02)])
+    try:
+        t0 = _now_ns()
+        h.sample(t0, 0.0, 0.0)
+        h.sample(t0 + 30_000_000, 0.0, 0.0)
+        assert h.wait_state(t0 + 30_000_000).r == 1.0
+        assert h.spin_until(lambda: h.controller._stale, timeout_s=3.0)
+        t1 = _now_ns()
+        r = []
+        for stamp in (t1, t1 + 10_000_000, t1 + 25_000_000):
+            h.sample(stamp, 0.01, 0.0)
+            r.append(h.wait_state(stamp))     # one at a time: a newer one would supersede it
+        assert r[0].r == pytest.approx(70.0 * 0.01) and abs(r[0].e) < 1e-12
+        assert r[1].r == pytest.approx(0.7)
+        assert r[2].r == 1.0
+    finally:
+        h.close()

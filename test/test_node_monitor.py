@@ -236,3 +236,22 @@ def test_readers_that_never_come_hold_the_reports_at_most_the_timeout(context):
         assert h.stamps() == [0]
     finally:
         h.close()
+
+
+def test_a_monitor_whose_inputs_stop_says_stale_not_stable(context):
+    h = Harness(context, overrides=[Parameter('input_timeout_s', value=0.3)], model_overrides={})
+    try:
+        h.sample(0, 0.0)
+        assert h.spin_until(lambda: len(h.poles) >= 1)
+        # No record for input_timeout_s: the next report is STALE, and says for how long.
+        assert h.spin_until(lambda: DiagnosticStatus.STALE in h.levels(), timeout_s=4.0)
+        stale = [s for a in h.diagnostics for s in a.status if s.level == DiagnosticStatus.STALE]
+        assert 'no controller record for' in stale[-1].message
+        n = len(h.diagnostics)
+        for k in range(1, 40):        # records again: the level is the poles' own again
+            h.sample(k * 10 * MS, 0.0)
+            h.spin_for(0.05)
+        assert DiagnosticStatus.OK in [s.level for a in h.diagnostics[n:] for s in a.status
+                                       if s.name.startswith('dpm_monitor')]
+    finally:
+        h.close()
