@@ -8,6 +8,7 @@ Closed-loop simulation in three modes: reference, sampled, batch.
 * batch: the sampled loop for many gain sets at once, vectorised over the sets.
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
 from typing import Dict, Optional, Sequence, Tuple, Union
@@ -184,7 +185,8 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
                      dt_s: float = 1e-3,
                      profile: Union[StepProfile, PiecewiseProfile] = StepProfile(),
                      substeps: int = 1, x0: Optional[ArrayLike] = None,
-                     changes: Sequence[Tuple[int, EbacParams]] = ()) -> Run:
+                     changes: Sequence[Tuple[int, EbacParams]] = (),
+                     command_delay_samples: int = 0, initial_command: float = 0.0) -> Run:
     """
     Simulate the sampled-data loop the ROS nodes run (one controller call per sample).
 
@@ -200,17 +202,31 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
         As for :class:`JointSimulator`.
     changes
         ``(k, params)``: the controller's parameters from sample k on (a ``ros2 param set``).
+    command_delay_samples
+        d >= 0: the plant applies each command d samples after the sample it answers,
+        z[k+1] = Phi z[k] + Gamma v[k-d]; over the first d samples it gets
+        ``initial_command`` (default 0: the drive at rest). 0 is the lockstep loop.
+    initial_command
+        The command held in flight before the first one arrives (e.g. the command that holds
+        ``x0`` at rest); unused when d = 0.
 
     Returns
     -------
     Run
-        The samples, exactly as the controller saw and computed them; a sample whose error
-        equation has no real root uses the fixed-gain law, as the controller does
+        The samples, exactly as the controller saw and computed them (``v`` is the command
+        computed at that sample, applied d samples later); a sample whose error equation has
+        no real root uses the fixed-gain law, as the controller does
         (:func:`ebac_ros.core.ebac.evaluate_sample_or_fixed`).
 
     """
+    delay = int(command_delay_samples)
+    if delay != command_delay_samples or delay < 0:
+        raise EbacValueError('command_delay_samples',
+                             f'must be an integer >= 0, got {command_delay_samples!r}')
     sim = JointSimulator(model, dt_s, substeps, x0)
     n = int(round(require_positive('t_end_s', t_end_s) / dt_s)) + 1
+    held = require_finite('initial_command', initial_command)
+    in_flight = deque([held] * delay)    # the commands computed, not applied yet (oldest first)
     names = ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')
     cols: Dict[str, FloatArray] = {k: np.empty(n) for k in names}
     t = np.empty(n)
@@ -227,7 +243,11 @@ def simulate_sampled(model: LoopModel, params: EbacParams, t_end_s: float = 1.0,
                                           fallback)
         for name in cols:
             cols[name][k] = getattr(out, name)
-        sim.step(float(out.v))
+        if delay:
+            in_flight.append(float(out.v))
+            sim.step(in_flight.popleft())
+        else:
+            sim.step(float(out.v))
     return Run(t=t, x=x, **cols)
 
 
