@@ -75,8 +75,8 @@ def _final_point(model, params, profile, substeps, t_end_s=5.0):
 
 @pytest.mark.parametrize('name,k_p,k_v', [('paper', 70.0, 5.5), ('paper', 210.0, 2.02),
                                           ('physical', 0.5, 0.0083), ('physical', 1.4, 0.0)])
-def test_lockstep_poles_are_the_eigenvalues_of_the_discretized_closed_loop(presets, name, k_p,
-                                                                          k_v):
+def test_lockstep_poles_are_the_eigenvalues_of_the_discretized_closed_loop(
+        presets, name, k_p, k_v):
     model = presets[name][0]
     disc = model.discretize(T_S)
     closed = disc.phi - np.outer(disc.gamma_v, _gain_row(disc.phi.shape[0], k_p, k_v))
@@ -94,8 +94,8 @@ def test_lockstep_poles_are_the_eigenvalues_of_the_discretized_closed_loop(prese
 
 @pytest.mark.parametrize('name,k_p,k_v,x3', [('paper', 70.0, 5.5, 0.3), ('paper', 150.0, 4.0, 0.0),
                                              ('physical', 0.5, 0.0083, 1.2)])
-def test_s_equivalents_approach_the_continuous_poles_as_the_period_shrinks(presets, name, k_p,
-                                                                          k_v, x3):
+def test_s_equivalents_approach_the_continuous_poles_as_the_period_shrinks(
+        presets, name, k_p, k_v, x3):
     model = presets[name][0]
     continuous = analyze_poles(model, k_p, k_v, x3).poles
     slow = continuous[np.abs(continuous) < 1e3]      # the filter's poles are at -1e5
@@ -292,8 +292,8 @@ def test_kpf_40_without_velocity_gain_is_unstable_only_in_the_sampled_loop(prese
     step = StepProfile(0.0, 0.0, 0.5)
     # continuous: every frozen pole is left of the axis (-0.085 +/- j20.25 at e = 0) ...
     assert find_unstable_point(model, params, 0.5, 0.5) is None
-    assert analyze_poles(model, 40.0, 0.0, 0.5 / 40.0).margin_rad_s == pytest.approx(0.0848,
-                                                                                   abs=1e-3)
+    margin = analyze_poles(model, 40.0, 0.0, 0.5 / 40.0).margin_rad_s
+    assert margin == pytest.approx(0.0848, abs=1e-3)
     # ... but the hold's half-sample lag alone puts the pair outside the unit circle
     for d in (0, 1, 2):
         finding = find_unstable_point(model, params, 0.5, 0.5, period_s=T_S, delay_samples=d)
