@@ -161,6 +161,10 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                        0.0, 1e9),
         'model_node': ParamSpec('joint_sim', 'Node whose ~/config record (plant.*, drive.*) is '
                                 "the stability guard's model of the loop", read_only=True),
+        'guard_delay_s': ParamSpec(0.0, 'Command delay the stability guard assumes until the '
+                                   "loop's own is measured (s): the guard judges the sampled "
+                                   "loop at the model's period_s with the larger of this and the "
+                                   'p99 state age of the last 1000 cycles', 0.0, 10.0),
     },
     'dpm_monitor': {
         'period_s': ParamSpec(0.01, 'Publish poles every period (s of sample time; a period '

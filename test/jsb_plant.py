@@ -1,6 +1,7 @@
 """
-A plant node of the tests' own, written as ros2_control's joint_state_broadcaster and an effort
-forward controller (JointGroupEffortController) would present real hardware.
+A plant node of the tests' own, as ros2_control would present real hardware.
+
+Written like joint_state_broadcaster and an effort forward controller (JointGroupEffortController).
 
 ``/joint_states`` in its own joint order with an extra joint, wall-clock stamps, at 1 kHz from a
 deadline loop; ``/arm_effort_controller/commands`` (``std_msgs/Float64MultiArray``, one entry per

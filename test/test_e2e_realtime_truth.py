@@ -61,7 +61,7 @@ def _check(topics, joint_topic='/joint_states'):
     joint = sorted({conv.stamp_to_ns(m.header.stamp) for _, m in topics[joint_topic]})
     t_s = (stamps - stamps[0]) * 1e-9
     first = t_s <= RUN_S
-    metrics = step_metrics(t_s[first], rec["y"][first], 0.0)
+    metrics = step_metrics(t_s[first], rec['y'][first], 0.0)
     age_ms = rec['state_age_s'] * 1e3
     unanswered = [s for s in joint if stamps[0] <= s <= stamps[-1] and s not in set(stamps)]
     print(f'\nstate age p50 {np.percentile(age_ms, 50):.3f} ms, p99 '

@@ -2,8 +2,9 @@
 The stability guard through the parameter services, as ``ros2 param set`` reaches it.
 
 The oracle is independent of the guard: the frozen closed loop at the error the reason names,
-built here from the paper's gain laws (eq. 8) and x3 = (r - e)/K_p(e), its poles from
-python-control.
+built here from the paper's gain laws (eq. 8) and x3 = (r - e)/K_p(e), sampled with python-
+control's zero-order hold at the model's period (the guard judges the sampled loop that runs,
+with the delay measured: none in these tests), its poles by python-control.
 """
 
 import math
@@ -25,26 +26,30 @@ pytestmark = pytest.mark.node
 MODEL = build_model(defaults('joint_sim'))
 PAPER = build_controller(defaults('ebac_controller'))
 REASON = re.compile(r'^(?P<names>[a-z_, ]+): refused by the stability guard: at e = '
-                    r'(?P<e>\S+) the pole -> (?P<pole>\S+j) \(loop unstable\)$')
+                    r'(?P<e>\S+) with a command delay of 0 samples \(0 s at T = 0.001 s\) the '
+                    r'sampled pole -> z = (?P<z>\S+j), \|z\| = (?P<radius>\S+) \(s = '
+                    r'(?P<pole>\S+j), loop unstable\)$')
+PERIOD_S = 0.001
 #: Each alone keeps the paper loop stable over e in [-1, 1]; together they do not.
-COMBINATION = {'k_pf': 1400.0, 'k_vf': 0.55}
+COMBINATION = {'k_pf': 400.0, 'k_vf': 1.0}
 
 
-def frozen_poles(e, k_pf, k_vf, alpha=2.0, beta=1.0, r=1.0):
-    """Poles of the frozen closed loop at error e, by python-control."""
+def sampled_poles(e, k_pf, k_vf, alpha=2.0, beta=1.0, r=1.0):
+    """z-plane poles of the frozen loop sampled with a zero-order hold, by python-control."""
     k_p = k_pf * (1.0 + alpha * e * e)
     k_v = k_vf * math.exp(-beta * e * e)
     x3 = (r - e) / k_p
     psi = math.sin(x3) / x3 if x3 else 1.0
     a = MODEL.frozen_matrix(psi)
     b = MODEL.augmented()[1].reshape(-1, 1)
+    sampled = control.c2d(control.ss(a, b, np.eye(a.shape[0]), 0), PERIOD_S, 'zoh')
     gain = np.zeros((1, a.shape[0]))
     gain[0, 2], gain[0, 3] = k_p, k_v
-    return control.ss(a - b @ gain, b, np.eye(a.shape[0]), 0).poles()
+    return np.linalg.eigvals(np.asarray(sampled.A) - np.asarray(sampled.B) @ gain)
 
 
 def stable_over_range(k_pf, k_vf):
-    return all(frozen_poles(e, k_pf, k_vf).real.max() < 0 for e in np.linspace(-1, 1, 41))
+    return all(np.abs(sampled_poles(e, k_pf, k_vf)).max() < 1.0 for e in np.linspace(-1, 1, 41))
 
 
 class Services:
@@ -80,10 +85,10 @@ def gains(h):
 def assert_named_pole_is_real(reason, k_pf, k_vf):
     match = REASON.match(reason)
     assert match, reason
-    e, pole = float(match['e']), complex(match['pole'])
-    assert pole.real > 0
-    poles = frozen_poles(e, k_pf, k_vf)
-    assert np.min(np.abs(poles - pole)) <= 1e-3 * abs(pole), (pole, poles)
+    e, z, pole = float(match['e']), complex(match['z']), complex(match['pole'])
+    assert pole.real > 0 and abs(z) > 1.0 and float(match['radius']) > 1.0
+    poles = sampled_poles(e, k_pf, k_vf)
+    assert np.min(np.abs(poles - z)) <= 1e-3, (z, poles)
 
 
 @pytest.fixture

@@ -1,18 +1,14 @@
 """
 The built-in step in the run's own time, restarted bumplessly after a pause or a reset.
 
-The E-BAC's reference r of eqs. (6)-(11) is a step (:class:`ebac_ros.core.StepProfile`). A
-controller must place it in the run it serves, not at an absolute stamp: a real-time plant stamps
-its samples with the wall clock, and a reset or a pause starts the run anew. So the step's time
-counts from the run's origin, the stamp of its first sample; a new origin comes with
-
-* a reset (the stamps go back, or the plant says so): the run restarts from the top, r steps
-  from ``step_initial`` at ``step_time_s`` again, as in the first run;
-* a resume after the samples stopped (the controller was stale and sent the safe command): the
-  profile restarts *from the current output*, r = K_p(0) x3 at the first sample after the
-  pause, which makes e = 0 there (eq. 6 with y = K_p(0) x3, eq. 7), so the law resumes on a
-  zero error instead of a step from wherever the joint drifted to; the step to ``step_final``
-  follows ``step_time_s`` later.
+The reference r of eqs. (6)-(11) is a step (:class:`ebac_ros.core.StepProfile`) placed in the
+run it serves, not at an absolute stamp (a real-time plant stamps with the wall clock): its time
+counts from the run's origin, the stamp of its first sample. A new origin comes with a reset
+(the stamps go back, or the plant says so): r steps from ``step_initial`` at ``step_time_s`` as
+in the first run; and with a resume after the samples stopped: the profile restarts from the
+current output, r = K_p(0) x3 at the first sample after the pause, so e = 0 there (eqs. 6, 7)
+and the law resumes on a zero error instead of a step from wherever the joint drifted to; the
+step to ``step_final`` follows ``step_time_s`` later.
 """
 
 from dataclasses import dataclass

@@ -16,7 +16,7 @@ continuous frozen poles of :mod:`ebac_ros.core.poles`); d = 0 is the lockstep lo
 import cmath
 from dataclasses import dataclass
 import math
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 from ebac_ros.core.errors import EbacValueError, require_positive
 from ebac_ros.core.loop import LoopModel
@@ -277,7 +277,8 @@ def delay_margin(phi: FloatArray, gamma: FloatArray, k_p: float, k_v: float,
 
 def analyze_sampled(model: LoopModel, k_p: float, k_v: float, x3: float, period_s: float,
                     delay_samples: int = 0, margin_cap_samples: int = DELAY_MARGIN_CAP,
-                    with_margin: bool = True) -> SampledPoleReport:
+                    with_margin: bool = True,
+                    zoh: Optional[Tuple[FloatArray, FloatArray]] = None) -> SampledPoleReport:
     """
     Return the frozen poles of the sampled loop with a command delay, and its delay margin.
 
@@ -297,6 +298,10 @@ def analyze_sampled(model: LoopModel, k_p: float, k_v: float, x3: float, period_
         The largest delay the margin is searched up to.
     with_margin
         False leaves the margin out (nan), e.g. for a stability check at one delay.
+    zoh
+        (Phi, Gamma) of :func:`frozen_zoh` at this psi and period, when the caller has them
+        (a monitor keeps them per psi: the matrix exponential of the paper's stiff drive is
+        most of the cost).
 
     Returns
     -------
@@ -314,7 +319,7 @@ def analyze_sampled(model: LoopModel, k_p: float, k_v: float, x3: float, period_
     cap = require_delay('margin_cap_samples', margin_cap_samples)
     period = require_positive('period_s', period_s)
     psi_value = float(psi_of(x3))
-    phi, gamma = frozen_zoh(model, psi_value, period)
+    phi, gamma = frozen_zoh(model, psi_value, period) if zoh is None else zoh
     hidden_z = np.exp(model.hidden_modes(psi_value) * period).astype(complex)
     radius, poles = _radius(delayed_closed_loop(phi, gamma, k_p, k_v, d), hidden_z)
     poles = _sorted_z(poles)

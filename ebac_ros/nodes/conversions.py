@@ -392,6 +392,13 @@ STATE_RECORD_BYTES = len(_MARKED)
 STATE_AGE_OFFSET = _MARKED.find(struct.pack('<d', _MARKER))
 
 
+def state_dropped(data: bytes) -> float:
+    """Return the ``dropped_states`` of a serialized ``~/state`` record (NaN: another layout)."""
+    if len(data) != STATE_RECORD_BYTES or not data[1] & 1:
+        return math.nan
+    return float(struct.unpack_from('<d', data, STATE_AGE_OFFSET + 24)[0])
+
+
 def state_age_s(data: bytes) -> float:
     """
     Return the ``state_age_s`` of a serialized ``~/state`` record; NaN if not of that layout.
@@ -534,6 +541,16 @@ def pole_report_to_msgs(report: PoleReport, stamp_ns: int) -> Tuple[JointState, 
     dominant.position = [float(d.zeta), float(d.wn_rad_s), float(d.bandwidth_rad_s),
                          float(d.bandwidth_3db_rad_s), float(report.margin_rad_s)]
     return poles, dominant
+
+
+def sampled_poles_msg(poles_z: NDArray[np.complex128], stamp_ns: int) -> JointState:
+    """Return ``~/sampled_poles``: name ``[z0, z1, ...]``, position Re z, velocity Im z."""
+    msg = JointState()
+    set_stamp(msg.header.stamp, stamp_ns)
+    msg.name = [f'z{i}' for i in range(len(poles_z))]
+    msg.position = [float(p.real) for p in poles_z]
+    msg.velocity = [float(p.imag) for p in poles_z]
+    return msg
 
 
 def poles_from_msg(msg: JointState) -> NDArray[np.complex128]:

@@ -2,29 +2,32 @@
 Dynamic pole motion monitor: node ``/dpm_monitor``.
 
 It freezes psi(x3) and the gains K_p(e), K_v(e) of a sample and calls
-:func:`ebac_ros.core.analyze_poles`; it publishes ``~/poles``, ``~/dominant`` (README topic
-table) with the sample stamp, ``~/markers`` (RViz) when someone subscribes, its latched
-``~/config`` and ``/diagnostics``: OK, WARN (margin below ``warn_margin_rad_s``), ERROR (a pole
-in the right half plane). Input: ``/ebac_controller/state`` (K_p, K_v, x3) alone, taken in
-bounded batches every ``input_period_s`` of wall time from a hidden node's subscription that no
-executor spins (no thread wakes per 1 kHz record); records lost to a full queue are counted.
-Publishing is decimated by sample stamp: the first sample, then each with stamp >= last
-published + ``period_s``. The model is the ``model_node``'s latched ``~/config`` record, or the
-own ``plant.*``/``drive.*`` parameters after ``MODEL_FETCH_TIMEOUT_S``; records wait for the
-model, and for ``wait_for_readers`` readers of the outputs (a recorder) before the first report.
+:func:`ebac_ros.core.analyze_poles` (the continuous loop) and
+:func:`ebac_ros.core.sampled.analyze_sampled` (the sampled loop that runs, at the command delay
+measured from the records' ``state_age_s``, with its delay margin); it publishes ``~/poles``,
+``~/dominant``, ``~/sampled_poles`` (README topic table) with the sample stamp, ``~/markers``,
+``~/config`` and ``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
+``/ebac_controller/state``, taken in bounded batches every ``input_period_s`` from a hidden
+node's subscription that no executor spins; records lost to a full queue are counted. Reports
+are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
+``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
+``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``.
 """
 
 
+import collections
 import math
 import os
 import sys
 import time
-from typing import Any, List, Optional, Tuple
+from typing import Any, Deque, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import analyze_poles, LoopModel, PoleReport
 from ebac_ros.core.errors import EbacError
+from ebac_ros.core.plant import psi as psi_of
 from ebac_ros.core.poles import is_reported
+from ebac_ros.core.sampled import analyze_sampled, frozen_zoh, SampledPoleReport
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import run_node, shutdown_safe
@@ -58,6 +61,15 @@ BATCH_LIMIT = 2000
 LOST_WARN_PERIOD_S = 10.0
 #: Longest wall time the first report waits for ``wait_for_readers`` (the queue holds 10 s).
 READERS_TIMEOUT_S = 5.0
+#: Records whose state age the measured delay is the p99 of (one second at 1 kHz).
+DELAY_WINDOW = 1000
+#: Sample time between two delay-margin searches while the gains stay within MARGIN_RTOL.
+MARGIN_PERIOD_NS = 1_000_000_000
+MARGIN_RTOL = 0.01
+#: psi is rounded to this many digits for the kept matrix exponentials (the poles move by
+#: a6 * 1e-7 in one entry of A at most).
+PSI_DIGITS = 7
+ZOH_CACHE = 4096
 
 _LEVEL_WORDS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                 DiagnosticStatus.ERROR: 'ERROR', DiagnosticStatus.STALE: 'STALE'}
@@ -89,6 +101,7 @@ class DpmMonitor(TableParameters, Node):
         if self._values['idle_priority']:
             self._lower_priority()
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)
+        self._sampled_pub = self.create_publisher(JointState, '~/sampled_poles', DATA_QOS)
         self._dominant_pub = self.create_publisher(JointState, '~/dominant', DATA_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, '~/markers', MARKERS_QOS)
         self._diagnostics_pub = self.create_publisher(
@@ -123,6 +136,14 @@ class DpmMonitor(TableParameters, Node):
         self._last_sequence: Optional[int] = None
         self._lost = 0
         self._last_input_s: Optional[float] = None   # monotonic time of the last record taken
+        self._ages: Deque[float] = collections.deque(maxlen=DELAY_WINDOW)
+        self._stamp_steps: Deque[int] = collections.deque(maxlen=101)
+        self._last_stamp_ns: Optional[int] = None
+        self._record_period_s: Optional[float] = None    # the model record's period_s
+        self._zoh: Dict[float, Any] = {}
+        self._margin_samples = math.nan
+        self._margin_at: Optional[Tuple[int, float, float]] = None   # (stamp, k_p, k_v)
+        self._last_sampled: Optional[SampledPoleReport] = None
         self._input_timer = self._make_input_timer()
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
@@ -170,6 +191,8 @@ class DpmMonitor(TableParameters, Node):
             if self._model is None:
                 self._set_model(self._own_model, 'own parameters')
             return
+        period_s = record.parameters.get('period_s')
+        self._record_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
         self._set_model(model, config_topic(self._model_node))
 
     def _on_model_timeout(self) -> None:
@@ -185,6 +208,8 @@ class DpmMonitor(TableParameters, Node):
             self.get_logger().info(f'model from {source}')
         self._model = model
         self._model_source = source
+        self._zoh.clear()
+        self._margin_at = None
         pending, self._pending = self._pending, []
         for stamp_ns, state_raw in pending:
             self._analyze(stamp_ns, state_raw)
@@ -246,6 +271,9 @@ class DpmMonitor(TableParameters, Node):
                     return
                 data, info = taken
                 self._last_input_s = time.monotonic()
+                age_s = conv.state_age_s(data)
+                if age_s == age_s:
+                    self._ages.append(age_s)
                 sequence = info.get('publication_sequence_number')
                 if isinstance(sequence, int):
                     last = self._last_sequence
@@ -267,6 +295,9 @@ class DpmMonitor(TableParameters, Node):
             stamp_ns = conv.cdr_stamp_ns(data)
         except conv.MessageError:
             return
+        if self._last_stamp_ns is not None and 0 < stamp_ns - self._last_stamp_ns < 10 ** 9:
+            self._stamp_steps.append(stamp_ns - self._last_stamp_ns)
+        self._last_stamp_ns = stamp_ns
         if not is_reported(stamp_ns, self._last_published_ns, self._period_ns):
             return
         self._last_published_ns = stamp_ns
@@ -293,23 +324,81 @@ class DpmMonitor(TableParameters, Node):
         except (EbacError, ArithmeticError, ValueError, RuntimeError) as err:
             self._problem(DiagnosticStatus.WARN, f'pole analysis failed at {stamp_ns}: {err}')
             return
+        sampled = self._sampled_report(stamp_ns, k_p, k_v, x3)
         poles_msg, dominant_msg = conv.pole_report_to_msgs(report, stamp_ns)
+        dominant_msg.name += list(topics.DOMINANT_SAMPLED_NAMES)
+        dominant_msg.position = list(dominant_msg.position) + (
+            [sampled.spectral_radius, float(sampled.delay_samples), self._margin_samples]
+            if sampled is not None else [math.nan] * 3)
         self._poles_pub.publish(poles_msg)
         self._dominant_pub.publish(dominant_msg)
+        if sampled is not None:
+            self._sampled_pub.publish(conv.sampled_poles_msg(sampled.poles_z, stamp_ns))
         if self._markers_pub.get_subscription_count() > 0:
             self._markers_pub.publish(conv.pole_report_to_markers(report, stamp_ns))
         self._published += 1
         self._last_report = report
-        level = self._level_of(report)
+        self._last_sampled = sampled
+        level = self._level_of(report, sampled)
         if level != self._level:
             self._level = level
             self._publish_diagnostic()
 
+    def _period_s(self) -> Optional[float]:
+        """Return the loop's sample period: the model record's, else the stamps' median step."""
+        if self._record_period_s:
+            return self._record_period_s
+        if len(self._stamp_steps) >= 10:
+            return float(sorted(self._stamp_steps)[len(self._stamp_steps) // 2]) * 1e-9
+        return None
+
+    def measured_delay_samples(self, period_s: float) -> int:
+        """Return the command delay measured: p99 of the window's state ages, whole periods."""
+        if not self._ages:
+            return 0
+        ages = sorted(self._ages)
+        p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))]
+        return max(0, int(math.floor(p99 / period_s + 1e-9)))
+
+    def _sampled_report(self, stamp_ns: int, k_p: float, k_v: float,
+                        x3: float) -> Optional[SampledPoleReport]:
+        """Return the sampled loop's frozen poles at the measured delay (None: no period)."""
+        period_s = self._period_s()
+        if period_s is None or self._model is None:
+            return None
+        key = round(float(psi_of(x3)), PSI_DIGITS)
+        zoh = self._zoh.get(key)
+        if zoh is None:
+            if len(self._zoh) >= ZOH_CACHE:
+                self._zoh.clear()
+            zoh = self._zoh[key] = frozen_zoh(self._model, key, period_s)
+        last = self._margin_at
+        due = (last is None or stamp_ns < last[0] or stamp_ns - last[0] >= MARGIN_PERIOD_NS
+               or abs(k_p - last[1]) > MARGIN_RTOL * abs(last[1])
+               or abs(k_v - last[2]) > MARGIN_RTOL * max(abs(last[2]), 1e-12))
+        try:
+            sampled = analyze_sampled(self._model, k_p, k_v, x3, period_s,
+                                      self.measured_delay_samples(period_s),
+                                      with_margin=due, zoh=zoh)
+        except (EbacError, ArithmeticError, ValueError, RuntimeError) as err:
+            self._problem(DiagnosticStatus.WARN, f'sampled analysis failed at {stamp_ns}: {err}')
+            return None
+        if due:
+            self._margin_samples = sampled.delay_margin_samples
+            self._margin_at = (stamp_ns, k_p, k_v)
+        return sampled
+
     # -- diagnostics -----------------------------------------------------------------------
-    def _level_of(self, report: PoleReport) -> bytes:
+    def _level_of(self, report: PoleReport, sampled: Optional[SampledPoleReport]) -> bytes:
         margin = report.margin_rad_s
         if not math.isfinite(margin) or margin < 0.0:
             return DiagnosticStatus.ERROR
+        if sampled is not None:
+            delay = sampled.delay_samples
+            if not sampled.stable or delay >= self._margin_samples:
+                return DiagnosticStatus.ERROR
+            if 2 * delay >= self._margin_samples:
+                return DiagnosticStatus.WARN
         if margin < float(self._values['warn_margin_rad_s']):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
@@ -342,10 +431,17 @@ class DpmMonitor(TableParameters, Node):
         else:
             d = report.dominant
             where = {DiagnosticStatus.OK: 'stable', DiagnosticStatus.WARN: 'margin below '
-                     f'{float(self._values["warn_margin_rad_s"]):g} rad/s',
-                     DiagnosticStatus.ERROR: 'a pole in the right half plane'}[level]
+                     f'{float(self._values["warn_margin_rad_s"]):g} rad/s or the measured delay '
+                     'over half the delay margin',
+                     DiagnosticStatus.ERROR: 'a pole in the right half plane, or the sampled '
+                     'loop unstable at the measured delay'}[level]
             message = (f'{where}: margin {report.margin_rad_s:.4g} rad/s, dominant zeta '
                        f'{d.zeta:.3f}, wn {d.wn_rad_s:.4g} rad/s')
+            sampled = self._last_sampled
+            if sampled is not None:
+                message = (f'{message}; sampled loop: |z| max {sampled.spectral_radius:.6f} at '
+                           f'the measured delay of {sampled.delay_samples} samples, delay margin '
+                           f'{self._margin_samples:g} samples')
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: dynamic poles',
                                   message=message, hardware_id='ebac_ros/dpm_monitor')
         status.values = [

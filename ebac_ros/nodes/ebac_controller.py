@@ -1,31 +1,26 @@
 """
 The E-BAC controller: node ``/ebac_controller``.
 
-One :func:`ebac_ros.core.evaluate_sample` per joint state (eqs. 6-11), then the command,
-``~/state`` (e, k_p, k_v, u, v, r, y, x3, x4) and the latched ``~/config``. Parameter sets
-are validated in the on-set callback (``'<param>: <why>'``, nothing changes) and swapped in
-as one object by the post-set callback, so a change applies from the next sample. The
-stability guard (:mod:`ebac_ros.core.guard`) refuses gains whose frozen-time poles leave the
-left half plane; its model is the ``model_node``'s ``~/config`` record, and a set is judged in
-a worker process (:mod:`ebac_ros.nodes.guard_worker`) so that it never holds the loop.
-``feedback_joints`` pairs a feedback joint with each entry of ``joints``: one E-BAC per pair.
-
-Read-update-write, as ros2_control: each cycle answers the newest joint state queued and counts
-the older ones as dropped; a state older than ``max_state_age_s`` gets the safe command. Each
-``~/state`` record carries the cycle's timing (state age, execution time, periodicity, dropped
-count); ``/diagnostics`` summarises it. The built-in step counts from the run's first sample
-(:class:`ebac_ros.core.reference.RunReference`), restarted after a reset or a pause.
+One :func:`ebac_ros.core.evaluate_sample` per cycle (eqs. 6-11), then the command, ``~/state``
+(the evaluation and the cycle's timing: state age, execution time, periodicity, dropped count)
+and the latched ``~/config``. Read-update-write, as ros2_control: a cycle answers the newest
+joint state queued and counts the older ones as dropped; one older than ``max_state_age_s``
+gets the safe command. Parameter sets are validated on set and swapped in as one object after.
+The stability guard (:mod:`ebac_ros.core.guard`) refuses gains that make the sampled loop
+unstable at the delay measured, in a worker process (``nodes/guard_worker.py``). The step
+counts from the run's first sample (``core/reference.py``); ``feedback_joints``: one E-BAC each.
 
 Faults never stop the node: a malformed, stale or too old joint state gets the safe command 0.0
 and a diagnostic, an error equation without a real root the fixed-gain law for that sample.
 """
 
+import collections
 import dataclasses
 from dataclasses import dataclass
 import math
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Deque, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import EbacParams, evaluate_sample_or_fixed, LoopModel, StepProfile
@@ -59,9 +54,11 @@ EVENT_DIAGNOSTICS_MIN_S = 0.2
 #: A state age beyond this (s) means the stamps are not on this node's clock (e.g. simulated
 #: stamps read with the wall clock): ages are then not judged, and the node says so once.
 CLOCK_MISMATCH_S = 1e5
+#: Cycles whose state ages and periods the stability guard's delay and period come from.
+GUARD_WINDOW = 1000
 #: Parameters whose change the stability guard judges (the gains, the laws, the range).
 GUARDED = frozenset({'law', 'alpha', 'beta', 'k_pf', 'k_vf', 'kp_law', 'kv_law', 'step_initial',
-                     'step_final', 'stability_guard', 'guard_error_range'})
+                     'step_final', 'stability_guard', 'guard_error_range', 'guard_delay_s'})
 
 
 @dataclass(frozen=True)
@@ -89,9 +86,11 @@ def guard_inputs(values: Any) -> Tuple[EbacParams, float, float]:
     return build_controller(values), reference, error_range
 
 
-def guard_finding(model: LoopModel, values: Any) -> Optional[GuardFinding]:
-    """Return where the gains of ``values`` put a pole on or right of the axis, or None."""
-    return find_unstable_point(model, *guard_inputs(values))
+def guard_finding(model: LoopModel, values: Any, period_s: Optional[float] = None,
+                  delay_samples: int = 0) -> Optional[GuardFinding]:
+    """Return where the gains of ``values`` make the loop unstable, or None (core/guard.py)."""
+    return find_unstable_point(model, *guard_inputs(values), period_s=period_s,
+                               delay_samples=delay_samples)
 
 
 def feedback_joints(values: Any) -> Tuple[str, ...]:
@@ -165,6 +164,9 @@ class EbacController(TableParameters, Node):
         self._config_pub.publish(_record(self._values))
         self._announced = self._config
         self._model: Optional[LoopModel] = None
+        self._model_period_s: Optional[float] = None
+        # The last cycles' state ages and periods: the delay and period the guard judges at.
+        self._recent: Deque[Tuple[float, float]] = collections.deque(maxlen=GUARD_WINDOW)
         self._model_topic = config_topic(full_node_name(self.get_namespace(),
                                                         str(self._values['model_node'])))
         self._guard_refusals = 0
@@ -275,13 +277,34 @@ class EbacController(TableParameters, Node):
                       f'{self._model_topic} record); set stability_guard to false to set '
                       'gains unjudged')
         else:
-            finding = self._guard_worker.judge(self._model, *guard_inputs(values))
+            finding = self._guard_worker.judge(self._model, *guard_inputs(values),
+                                               *self._guard_delay(values))
             if finding is None:
                 return None
             reason = f'{label}: refused by the stability guard: {finding.describe()}'
         self._guard_refusals += 1
         self.get_logger().warning(reason)
         return reason
+
+    def _guard_delay(self, values: Any) -> Tuple[Optional[float], int]:
+        """
+        Return the (period_s, delay_samples) the guard judges the sampled loop at.
+
+        The period is the model record's ``period_s``, else the median period of the last
+        cycles (None: not known, the continuous loop is judged). The delay is the p99 state age
+        of the last cycles in whole periods, at least ``guard_delay_s``.
+        """
+        recent = list(self._recent)
+        period_s = self._model_period_s
+        if period_s is None:
+            periods = sorted(p for _, p in recent if p == p and p > 0.0)
+            period_s = periods[len(periods) // 2] if len(periods) >= 10 else None
+        if period_s is None:
+            return None, 0
+        ages = sorted(a for a, _ in recent if a == a)
+        p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
+        delay_s = max(p99, float(values['guard_delay_s']))
+        return period_s, max(0, int(math.floor(delay_s / period_s + 1e-9)))
 
     def destroy_node(self) -> None:
         """Stop the parameter thread; let readers acknowledge the last commands and states."""
@@ -302,10 +325,12 @@ class EbacController(TableParameters, Node):
             # The model node was reset (joint_sim's ~/reset): the run starts again.
             self._run_reference.reset()
         self._model = model
+        period_s = record.parameters.get('period_s')
+        self._model_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
         # Once, on the loop's executor thread: judged here (2.5 ms), not by the worker (its start).
-        finding = guard_finding(model, self._values) if self._values['stability_guard'] \
-            else None
+        finding = guard_finding(model, self._values, *self._guard_delay(self._values)) \
+            if self._values['stability_guard'] else None
         if finding is not None:
             self._event_diagnostic(DiagnosticStatus.ERROR, 'stability guard: the gains in '
                                    f'effect are unstable on this model: {finding.describe()}')
@@ -377,8 +402,8 @@ class EbacController(TableParameters, Node):
             if self._ages_ok:
                 self._ages_ok = False
                 self.get_logger().warning(
-                    f'joint state stamps are {age_s:.3g} s from this node\'s clock (simulated '
-                    'stamps without use_sim_time?): state ages are not judged')
+                    f'joint state stamps are {age_s:.3g} s from the clock of this node '
+                    '(simulated stamps without use_sim_time?): state ages are not judged')
             age_s = math.nan
         elif age_s > float(self._values['max_state_age_s']):
             self._too_old += 1
@@ -407,6 +432,7 @@ class EbacController(TableParameters, Node):
         age_s, start_ns, period_s = stats
         execution_s = (time.perf_counter_ns() - start_ns) * 1e-9
         self._window.append((age_s, execution_s, period_s))
+        self._recent.append((age_s, period_s))
         return (age_s, execution_s, period_s, float(self._dropped))
 
     def _evaluation_failed(self, err: Exception) -> None:
@@ -566,7 +592,7 @@ class EbacController(TableParameters, Node):
             KeyValue(key='dropped_states', value=str(self._dropped)),
             KeyValue(key='too_old_states', value=str(self._too_old)),
             KeyValue(key='state_ages', value='judged' if self._ages_ok else
-                     'not judged: the stamps are not on this node\'s clock'),
+                     'not judged: the stamps are not on the clock of this node'),
             *(KeyValue(key=key, value=f'{value:.4g}') for key, value in self._timing.items()),
             KeyValue(key='law', value=p.law),
             KeyValue(key='k_pf', value=f'{p.k_pf:g}'),

@@ -22,7 +22,7 @@ import threading
 from typing import Any, BinaryIO, Callable, Optional
 
 from ebac_ros.core.ebac import EbacParams
-from ebac_ros.core.guard import find_unstable_point, GuardFinding
+from ebac_ros.core.guard import find_unstable_point, GUARD_POINTS, GuardFinding
 from ebac_ros.core.loop import LoopModel
 
 #: How long a judgement may take in the worker before the guard judges in-process (s); the
@@ -49,9 +49,11 @@ class GuardWorker:
         self._fresh = False     # started, no answer yet: its imports may still be running
 
     def judge(self, model: LoopModel, params: EbacParams, reference: float,
-              error_range: float) -> Optional[GuardFinding]:
+              error_range: float, period_s: Optional[float] = None,
+              delay_samples: int = 0) -> Optional[GuardFinding]:
         """Return :func:`find_unstable_point` of the arguments, computed by the worker."""
-        request = (model, params, float(reference), float(error_range))
+        request = (model, params, float(reference), float(error_range), GUARD_POINTS,
+                   period_s, int(delay_samples))
         with self._lock:
             reply = None if self._failed else self._ask(request)
         if reply is None or reply[0] != 'ok':

@@ -34,3 +34,7 @@ STATE_STATS_NAMES = ('state_age_s', 'execution_time_s', 'periodicity_s', 'droppe
 STATE_FULL_NAMES = STATE_RECORD_NAMES + STATE_STATS_NAMES
 #: The ``~/dominant`` record of the monitor.
 DOMINANT_NAMES = ('zeta', 'wn_rad_s', 'bandwidth_rad_s', 'bandwidth_3db_rad_s', 'margin_rad_s')
+#: After those, the sampled loop that runs (core/sampled.py): its spectral radius at the delay
+#: measured, that delay and the delay margin, in samples of the loop's period.
+DOMINANT_SAMPLED_NAMES = ('sampled_radius', 'delay_samples', 'delay_margin_samples')
+SAMPLED_POLES = '/dpm_monitor/sampled_poles'
