@@ -181,7 +181,8 @@ def test_without_config_topics_the_model_is_missing_not_assumed(tmp_path, paper_
     assert {n: v['source'] for n, v in doc['config']['nodes'].items()} == \
         dict.fromkeys(NODES, 'missing')
     assert any('no /joint_sim/config' in p for p in doc['problems'])
-    assert 'no /joint_sim/config' in err and doc['preset'] == 'unknown'
+    # the problems are results: in the JSON on stdout, not printed again on stderr
+    assert 'no /joint_sim/config' not in err and doc['preset'] == 'unknown'
     # the step metrics need only y and r: exact; the poles need the model: absent
     for key in ('rise_time_s', 'settling_time_s', 'overshoot_pct', 'final_output'):
         assert_close(doc[key], reproduce_json[key], 1e-9, key)

@@ -81,7 +81,13 @@ def intact(tmp_path_factory, run):
     return path, doc
 
 
-def _close(a, b, path):
+#: The bound the analysis states with a metric computed across gaps (bounds.py).
+BOUND_KEYS = {'rise_time_s': 'rise_time_bound_s', 'settling_time_s': 'settling_time_bound_s',
+              'peak_time_s': 'peak_time_bound_s', 'peak_value': 'peak_value_bound',
+              'overshoot_pct': 'overshoot_bound_pct'}
+
+
+def _close(a, b, path, bound=0.0):
     if isinstance(b, dict):
         for key in b:
             _close(a[key], b[key], f'{path}.{key}')
@@ -94,7 +100,8 @@ def _close(a, b, path):
         if isinstance(b, str):
             assert a == b, path
         else:
-            assert abs(a - b) <= 1e-9 * max(abs(b), 1.0), f'{path}: {a!r} != {b!r}'
+            assert abs(a - b) <= 1e-9 * max(abs(b), 1.0) + bound, \
+                f'{path}: {a!r} != {b!r} (bound {bound})'
 
 
 def assert_numbers_from_intact(doc, intact_doc):
@@ -110,10 +117,13 @@ def assert_numbers_from_intact(doc, intact_doc):
             value, ref = seg[key], twins[0][key]
             if isinstance(value, list) and value == []:
                 continue  # poles absent
-            _close(value, ref, f'segment {seg["index"]}.{key}')
+            _close(value, ref, f'segment {seg["index"]}.{key}',
+                   seg.get(BOUND_KEYS.get(key, ''), 0.0) or 0.0)
+    steps = [s for s in doc['segments'] if s['kind'] == 'step']
     for key in RESULT_KEYS:
         if doc[key] not in (None, []):
-            _close(doc[key], intact_doc[key], key)
+            bound = steps[0].get(BOUND_KEYS.get(key, ''), 0.0) if steps else 0.0
+            _close(doc[key], intact_doc[key], key, bound or 0.0)
 
 
 def chunk_offsets(path):
@@ -153,7 +163,10 @@ def test_flipped_bytes_in_a_chunk(tmp_path, intact):
     gap, = doc['integrity']['sample_gaps_s']
     assert 0.0 < gap[0] < gap[1] < 1.5  # the chunk a third into the 3 s bag
     first, second = doc['segments'][0], doc['segments'][-1]
-    assert first['end'] == 'gap' and all(first[k] is None for k in STEP_METRICS)
+    # the lost chunk is a gap inside the first step, after it settled: the step goes on across
+    # it and its metrics are given (equal to the intact bag's within their stated bounds)
+    assert first['end'] == 'step' and first['gaps'] == 1
+    assert all(first[k] is not None for k in STEP_METRICS)
     assert first['poles_t0'] != []  # the step itself was read
     assert second['whole'] and all(second[k] is not None for k in STEP_METRICS)
     assert_numbers_from_intact(doc, intact_doc)

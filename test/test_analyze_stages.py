@@ -79,7 +79,7 @@ def _feed(tracker, t, y, r, changes=()):
     tracker.add(_ns(t), cols, changes)
 
 
-def test_segment_tracker_ends_segments_at_gaps_resets_and_changes():
+def test_segment_tracker_ends_segments_at_steps_resets_and_changes_not_gaps():
     found = []
     tracker = SegmentTracker(1e9, found.append)
     t = np.arange(1000) * 1e-3
@@ -93,10 +93,25 @@ def test_segment_tracker_ends_segments_at_gaps_resets_and_changes():
     _feed(tracker, t[:100], y[:100], np.ones(100))  # a reset: times start at 0 again
     tracker.finish()
     summary = [(s.kind, round(s.columns['t'][0], 3), s.end, s.start_known) for s in found]
-    assert summary == [('step', 0.2, 'gap', True), ('step', 0.6, 'change', False),
+    # the step at 0.2 s ends at the next step (inside the gap: its start is not known)
+    assert summary == [('step', 0.2, 'step', True), ('step', 0.6, 'change', False),
                        ('change', 0.8, 'reset', True), ('step', 0.0, 'end', True)]
     assert tracker.gaps == [(_ns([0.499])[0], _ns([0.6])[0])] and tracker.resets == 1
     assert found[1].initial_value == pytest.approx(y[499])  # before the gap: unknown start
+    assert [s.run for s in found] == [0, 0, 0, 1]
+
+
+def test_a_gap_with_r_unchanged_stays_in_its_segment():
+    found = []
+    tracker = SegmentTracker(1e9, found.append)
+    t = np.arange(1000) * 1e-3
+    r = np.where(t >= 0.2, 1.0, 0.0)
+    keep = (t < 0.5) | (t >= 0.53)
+    _feed(tracker, t[keep], np.clip(t - 0.2, 0.0, 0.5)[keep], r[keep])
+    tracker.finish()
+    seg, = found
+    assert seg.end == 'end' and seg.samples == 800 - 30
+    assert seg.gaps == [(_ns([0.499])[0], _ns([0.53])[0])]
 
 
 def test_stamp_window_looks_up_by_stamp_in_a_bounded_window():

@@ -15,11 +15,46 @@ listed (damaged or cut-off bag, missing config topics, metrics absent, ...); 2 a
 
 import argparse
 from pathlib import Path
+import re
 import sys
 from typing import List, Optional, Sequence
 
 from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis.analyzer import DEFAULT_POLE_CHECK_MAX
+
+
+#: Keys of the --json object of one bag (tested against bag_dict and docs/analyze.md).
+JSON_KEYS = ('mode', 'preset', 'rise_time_s', 'settling_time_s', 'overshoot_pct',
+             'final_output', 'poles_t0', 'poles_t05', 'dominant_t0', 'dominant_t05',
+             'margin_t0_rad_s', 'margin_t05_rad_s', 'source', 'bag', 'label', 'size_bytes',
+             'complete', 'integrity', 'messages', 'samples', 'first_stamp_s', 'last_stamp_s',
+             'runs', 'segments', 'pole_check', 'config', 'config_changes',
+             'change_comparisons', 'monitor_summary', 'options', 'problems', 'elapsed_s',
+             'messages_read')
+#: Keys several bags add, and the keys report.json adds.
+SEVERAL_KEYS = ('bags', 'comparison')
+REPORT_KEYS = ('figures', 'trajectories', 'problem_list')
+_SPLIT = re.compile(r'^(.*)_(\d+)\.mcap$')
+
+
+def expand_bags(bags: Sequence[Path]) -> List[Path]:
+    """
+    Return the bags named: a folder without metadata.yaml holds several bags unless it is one.
+
+    A folder without ``metadata.yaml`` is one bag (a killed recorder's) only when its files
+    are the splits ``<name>_<n>.mcap`` of one name; otherwise each file is a bag of its own.
+    """
+    out: List[Path] = []
+    for bag in bags:
+        if bag.is_dir() and not (bag / 'metadata.yaml').is_file():
+            files = sorted(bag.glob('*.mcap'))
+            prefixes = {m.group(1) if m else None
+                        for m in (_SPLIT.match(f.name) for f in files)}
+            if len(files) > 1 and (None in prefixes or len(prefixes) > 1):
+                out.extend(files)
+                continue
+        out.append(bag)
+    return out
 
 
 def default_out_dir(bags: Sequence[Path]) -> Path:
@@ -49,8 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='ebac_analyze', description=__doc__.strip().splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog='The --json object has the keys of ebac_reproduce --json for the first step, '
-               'plus source, segments, pole_check, parameters, parameter_changes, ...')
+        epilog='The --json object of a bag has the keys ' + ', '.join(JSON_KEYS)
+               + ' (the first 12 are ebac_reproduce --json\'s, for the first step); several '
+               'bags add ' + ', '.join(SEVERAL_KEYS) + '; report.json adds '
+               + ', '.join(REPORT_KEYS) + '. stdout: the results; stderr: progress.')
     parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
                         help='MCAP file or rosbag2 folder')
     parser.add_argument('--json', action='store_true',
@@ -81,12 +118,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``ebac_analyze``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not args.band > 0:
-        parser.error('--band must be > 0')
+    if not 0 < args.band < 1:
+        parser.error(f'--band must be a fraction of the step in (0, 1) (0.02: 2 %), '
+                     f'not {args.band:g}')
     if not args.min_hold_s >= 0:
         parser.error('--min-hold-s must be >= 0')
     if not args.max_segment_s > 0:
         parser.error('--max-segment-s must be > 0')
+    if args.pole_check_max < 0:
+        parser.error('--pole-check-max must be >= 0 (0: every message)')
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        parser.error(f'--out {args.out} is a file, not a folder')
+    args.bags = expand_bags(args.bags)
     from ebac_ros.tools.analysis import output
     from ebac_ros.tools.analysis.analyzer import AnalysisOptions, analyze_bag
 
@@ -99,8 +142,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                       pole_check_max=max(0, args.pole_check_max),
                                       progress=None if args.quiet else sys.stderr, label=label)
             analyses.append(analyze_bag(bag, options))
-            for problem in analyses[-1].problems:
-                print(f'ebac_analyze: {label}: {problem}', file=sys.stderr)
     except (EbacError, OSError) as err:
         print(f'ebac_analyze: error: {err}', file=sys.stderr)
         return 2
@@ -125,6 +166,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return 1 if any(a.problems for a in analyses) else 0
 
 
+#: Runs and kinds of problem printed per bag (the rest is in report.json).
+MAX_RUN_LINES = 5
+MAX_PROBLEM_LINES = 8
+
+
 def _text_summary(doc: dict, analyses: list) -> str:
     from ebac_ros.tools.analysis import output
     from ebac_ros.tools.report import format_table
@@ -132,6 +178,7 @@ def _text_summary(doc: dict, analyses: list) -> str:
     lines = []
     for bag_doc, analysis in zip(doc.get('bags', [doc]), analyses):
         lines.append(f'bag {bag_doc["label"]}: {bag_doc["samples"]} samples, '
+                     f'{len(bag_doc["runs"])} run(s), '
                      f'{len(bag_doc["segments"])} segment(s), '
                      f'{len(bag_doc["config_changes"])} configuration change(s), '
                      f'{len(bag_doc["problems"])} problem(s)'
@@ -142,7 +189,22 @@ def _text_summary(doc: dict, analyses: list) -> str:
         diff = pc['max_relative_difference']
         lines.append(f'pole check: {pc["checked"]} monitor messages recomputed, max relative '
                      f'difference {"-" if diff is None else format(diff, ".3g")}')
-        lines += [f'problem: {p}' for p in bag_doc['problems']]
+        runs = bag_doc['runs']
+        for run in runs[:MAX_RUN_LINES]:
+            steps = [s for s in bag_doc['segments'] if s['run'] == run['index']
+                     and s['kind'] == 'step']
+            rises = ', '.join('-' if s['rise_time_s'] is None else f'{s["rise_time_s"]:.4g}'
+                              for s in steps[:4]) + (' ...' if len(steps) > 4 else '')
+            lines.append(f'run {run["index"]} ({run["reason"]}): {run["samples"]} samples, '
+                         f'{run["duration_s"]:.3f} s, {len(steps)} step(s)'
+                         + (f', rise (s) {rises}' if steps else ''))
+        if len(runs) > MAX_RUN_LINES:
+            lines.append(f'... {len(runs) - MAX_RUN_LINES} more runs in report.json')
+        problems = bag_doc['problems']
+        lines += [f'problem: {p}' for p in problems[:MAX_PROBLEM_LINES]]
+        if len(problems) > MAX_PROBLEM_LINES:
+            lines.append(f'... {len(problems) - MAX_PROBLEM_LINES} more kinds of problem in '
+                         'report.json')
         lines.append('')
     if 'comparison' in doc:
         lines.append(output.comparison_markdown(doc['comparison']))

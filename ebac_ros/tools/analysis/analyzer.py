@@ -10,7 +10,7 @@ the bag holds the data it needs; otherwise it is NaN (``null`` in JSON) and the 
 listed in ``problems``.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from pathlib import Path
 import time
@@ -20,9 +20,13 @@ from ebac_ros.bag import bag_files, Integrity, iter_batches
 from ebac_ros.core import analyze_poles, DominantPair, PoleReport, step_metrics, StepMetrics
 from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis import decode
+from ebac_ros.tools.analysis.bounds import MAX_GAP_FRACTION, metric_bounds, MetricBounds, \
+    too_wide
 from ebac_ros.tools.analysis.checks import PoleCheck
 from ebac_ros.tools.analysis.config import (CONFIG_TOPICS, ConfigTracker, CONTROLLER_NODE,
-                                            FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES)
+                                            FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES,
+                                            parse_config)
+from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace
 from ebac_ros.tools.analysis.windows import StampWindow
@@ -32,6 +36,7 @@ import numpy as np
 
 TOPICS = {
     'state': topics.CONTROLLER_STATE,
+    'joint': topics.JOINT_STATES,
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
@@ -44,7 +49,9 @@ WINDOW = 16384
 PROGRESS_PERIOD_S = 0.5
 #: Times after each segment's start at which the poles are recomputed (t0, t05).
 POLE_TIMES_S = (0.0, 0.5)
-_CS_COLUMNS = ('e', 'k_p', 'k_v', 'r', 'x3', 'x4')
+_CS_COLUMNS = ('e', 'k_p', 'k_v', 'r', 'x3', 'x4', 'run')
+#: Joint-state stamps kept (arrival order) to tell the loop's skipped samples from lost states.
+JOINT_RING = 65536
 #: Default number of monitor messages recomputed per bag, spread evenly: a wrong model or gain
 #: makes every message differ, so an even sample finds it (a 100 Hz monitor: 2.5 s of them).
 DEFAULT_POLE_CHECK_MAX = 250
@@ -126,11 +133,109 @@ class SegmentResult:
     sequence: Optional[int]
     last_log_ns: int = 0
     missing: List[str] = field(default_factory=list)
+    run: int = 0
+    bounds: MetricBounds = field(default_factory=MetricBounds)
+    gaps: List[Tuple[float, float]] = field(default_factory=list)
 
     @property
     def truncated(self) -> bool:
         """Return True when the segment was cut at max_segment_s."""
         return self.end == 'max_segment'
+
+
+@dataclass(frozen=True)
+class Gap:
+    """
+    Controller states missing between two samples of a run.
+
+    Attributes
+    ----------
+    run, start_s, end_s
+        The run and the sample times (from its start) before and after the gap.
+    missing
+        Samples missing (by the period).
+    kind
+        'loop' (absent from /joint_states too: never published, joint_sim skipped them when
+        it woke late, or lost on every topic) or 'recorder' (joint_sim published them, the
+        controller states were lost on the way to the bag).
+
+    """
+
+    run: int
+    start_s: float
+    end_s: float
+    missing: int
+    kind: str
+
+
+#: Why a gap's samples are missing (the problem's wording).
+GAP_LOOP = ('absent from /joint_states too: not published, joint_sim skipped them, or lost on '
+            'every topic')
+GAP_RECORDER = 'published on /joint_states: the recorder lost the controller states'
+
+
+@dataclass(frozen=True)
+class Problem:
+    """
+    One problem of a bag.
+
+    Attributes
+    ----------
+    kind
+        What the summary counts it with ('gap loop', 'gap recorder', 'metrics absent', ...;
+        the text itself when it stands alone).
+    text
+        The full sentence.
+    run, start_s, end_s
+        Where it is (run, seconds from its start), when it has a place.
+    count
+        Samples or messages it concerns.
+
+    """
+
+    kind: str
+    text: str
+    run: Optional[int] = None
+    start_s: Optional[float] = None
+    end_s: Optional[float] = None
+    count: int = 1
+
+
+def summarize(problems: List[Problem], worst: int = 3) -> List[str]:
+    """
+    Return one line per kind of problem (its texts when there are at most ``worst``).
+
+    A kind with more is one line: how many, the samples they concern, and the ``worst``
+    longest ranges (by ``end_s - start_s``, then the count).
+    """
+    groups: Dict[str, List[Problem]] = {}
+    for problem in problems:
+        groups.setdefault(problem.kind, []).append(problem)
+    lines = []
+    for kind, group in groups.items():
+        if len(group) <= worst:
+            lines.extend(p.text for p in group)
+            continue
+        total = sum(p.count for p in group)
+
+        def size(p: Problem) -> Tuple[float, int]:
+            span = (p.end_s - p.start_s) if p.start_s is not None and p.end_s is not None \
+                else 0.0
+            return (span, p.count)
+        ranked = sorted(group, key=size, reverse=True)[:worst]
+        where = []
+        for p in ranked:
+            if p.start_s is None:
+                continue
+            span = f'{p.start_s:.4f}' + (f'-{p.end_s:.4f}' if p.end_s is not None else '')
+            where.append(f'run {p.run} {span} s')
+        label = {'gap loop': 'gaps in the controller states, ' + GAP_LOOP,
+                 'gap recorder': 'gaps in the controller states, ' + GAP_RECORDER}.get(kind, kind)
+        counted = f', {total} samples' if kind.startswith('gap') else ''
+        lines.append(f'{label}: {len(group)} times{counted}'
+                     + (f'; longest: {", ".join(where)}' if where else '')
+                     + ' (all in report.json)')
+    return lines
 
 
 @dataclass
@@ -148,7 +253,8 @@ class BagAnalysis:
     last_stamp_s: float = math.nan
     samples: int = 0
     out_of_order: int = 0
-    gaps: List[Tuple[float, float]] = field(default_factory=list)
+    gaps: List[Gap] = field(default_factory=list)
+    runs: List[RunInfo] = field(default_factory=list)
     state_has_x3: Optional[bool] = None
     segments: List[SegmentResult] = field(default_factory=list)
     pole_check: Dict[str, Any] = field(default_factory=dict)
@@ -156,6 +262,7 @@ class BagAnalysis:
     preset_label: str = ''
     traces: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict)
     problems: List[str] = field(default_factory=list)
+    problem_records: List[Problem] = field(default_factory=list)
     elapsed_s: float = 0.0
     messages_read: int = 0
     model_zeros: List[complex] = field(default_factory=list)
@@ -164,6 +271,11 @@ class BagAnalysis:
     def complete(self) -> bool:
         """Return True when every chunk of every file was read and the files ended properly."""
         return self.integrity.complete
+
+    @property
+    def problem_summary(self) -> List[str]:
+        """Return one line per kind of problem (:func:`summarize`)."""
+        return summarize(self.problem_records)
 
     @property
     def result(self) -> Optional[ReproductionResult]:
@@ -219,11 +331,19 @@ class BagAnalyzer:
         self.config = ConfigTracker(options.preset)
         self.out.config = self.config
         self.states = StampWindow(_CS_COLUMNS, WINDOW)
+        self.runs = RunTracker()
         self.segments = SegmentTracker(options.max_segment_s, self._on_segment, self._on_open)
+        self._joint_ring = np.zeros(0, dtype=np.int64)
+        self._gaps_classified = 0
+        self._gap_kinds: List[Tuple[str, int]] = []
+        self._applied: set = set()
+        self._last_run = 0
         self.check = PoleCheck()
-        self._held: List[Tuple[str, int, bytes]] = []
+        self._held: Tuple[List[Tuple[str, int, bytes]], Optional[Dict[str, np.ndarray]]] = \
+            ([], None)
         self._last_state_ns: Optional[int] = None
         self._last_poles_ns: Optional[int] = None
+        self._last_poles_run = 0
         self._log_of_last_state = 0
         budget = options.trace_budget
         pole_budget = options.pole_trace_budget
@@ -250,8 +370,8 @@ class BagAnalyzer:
                 progress.update(done_bytes + batch.offset, self.out.size_bytes,
                                 self.out.messages_read)
             done_bytes += size
-        self._release(self._held)
-        self._held = []
+        self._release(*self._held)
+        self._held = ([], None)
         self.segments.finish()
         progress.update(self.out.size_bytes, self.out.size_bytes, self.out.messages_read,
                         final=True)
@@ -275,57 +395,108 @@ class BagAnalyzer:
         """
         self.out.messages_read += len(messages)
         data = []
+        configs = []
         for message in messages:
             topic = message[0]
             self.out.counts[topic] = self.out.counts.get(topic, 0) + 1
             if topic in CONFIG_TOPICS:
-                self.config.on_message(message[2], self._last_state_ns)
+                configs.append(message)
+                if CONFIG_TOPICS[topic] == MODEL_NODE:
+                    self._reset_marker(message)
             else:
                 data.append(message)
-        self._release(self._held)
-        self._held = data
+        # the runs of this chunk first: a configuration belongs to the run it was recorded in
+        states = self._decode_states([m for m in data if m[0] == TOPICS['state']])
+        for _topic, log_ns, raw in configs:
+            self.config.on_message(raw, self._last_state_ns, self.runs.run_at_log(log_ns),
+                                   self._last_run)
+        self._release(*self._held)
+        self._held = (data, states)
 
-    def _release(self, messages: List[Tuple[str, int, bytes]]) -> None:
+    def _reset_marker(self, message: Tuple[str, int, bytes]) -> None:
+        """Take joint_sim's config after a reset (a later sequence with stamp_ns 0)."""
+        try:
+            record = parse_config(message[2])
+        except (ValueError, TypeError):
+            return
+        known = [c.sequence for c in self.config.configs.get(MODEL_NODE, [])]
+        if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
+            self.runs.marker(message[1])
+
+    def _decode_states(self, items: List[Tuple[str, int, bytes]]
+                       ) -> Optional[Dict[str, np.ndarray]]:
+        """Decode a chunk's controller states and assign their runs (stream order)."""
+        if not items:
+            return None
+        stamp, values, ok = decode.named_columns([d for _, _, d in items], decode.STATE_NAMES)
+        self._undecodable(TOPICS['state'], int((~ok).sum()))
+        log_ns = np.array([t for _, t, _ in items], dtype=np.int64)[ok]
+        stamp, values = stamp[ok], values[ok]
+        if self.segments.period_ns is None and len(stamp) > 1:
+            diffs = np.diff(stamp)
+            diffs = diffs[diffs > 0]
+            if len(diffs):
+                self.segments.period_ns = int(np.median(diffs[:1000]))
+        runs, keep = self.runs.assign(stamp, log_ns, self.segments.period_ns or 0)
+        return {'stamp': stamp[keep], 'values': values[keep], 'log': log_ns[keep],
+                'runs': runs[keep]}
+
+    def _release(self, messages: List[Tuple[str, int, bytes]],
+                 states: Optional[Dict[str, np.ndarray]]) -> None:
         if not messages:
             return
         by_topic: Dict[str, List[Tuple[int, bytes]]] = {}
         for topic, log_ns, data in messages:
             by_topic.setdefault(topic, []).append((log_ns, data))
-        if TOPICS['state'] in by_topic:
-            self._controller_states(by_topic[TOPICS['state']])
+        if TOPICS['joint'] in by_topic:
+            self._joint_states(by_topic[TOPICS['joint']])
+        if states is not None:
+            self._controller_states(states)
         if TOPICS['poles'] in by_topic:
             self._poles(by_topic[TOPICS['poles']])
         if TOPICS['dominant'] in by_topic:
             self._dominant(by_topic[TOPICS['dominant']])
+
+    def _joint_states(self, items: List[Tuple[int, bytes]]) -> None:
+        """Keep the stamps of /joint_states (header only) to classify the state gaps."""
+        stamps = np.zeros(len(items), dtype=np.int64)
+        for i, (_log, data) in enumerate(items):
+            if len(data) >= 12:
+                sec = int.from_bytes(data[4:8], 'little', signed=True)
+                nsec = int.from_bytes(data[8:12], 'little')
+                stamps[i] = sec * 1_000_000_000 + nsec
+        self._joint_ring = np.concatenate([self._joint_ring, stamps])[-JOINT_RING:]
+
+    def _classify_gaps(self) -> None:
+        """Tell the new gaps of the controller states apart: skipped by the loop or lost."""
+        gaps = self.segments.gaps
+        ring = self._joint_ring
+        period = self.segments.period_ns or 1
+        for a, b in gaps[self._gaps_classified:]:
+            missing = max(int(round((b - a) / period)) - 1, 1)
+            present = 0
+            if len(ring):
+                at = np.nonzero(ring <= a)[0]
+                tail = ring[int(at[-1]) + 1:] if len(at) else ring
+                present = int(((tail > a) & (tail < b)).sum())
+            self._gap_kinds.append(('recorder' if present else 'loop', missing))
+        self._gaps_classified = len(gaps)
 
     def _undecodable(self, topic: str, n: int) -> None:
         if n:
             self.out.undecodable[topic] = self.out.undecodable.get(topic, 0) + int(n)
 
     # -- controller states -------------------------------------------------------------------
-    def _controller_states(self, items: List[Tuple[int, bytes]]) -> None:
-        stamp, values, ok = decode.named_columns([d for _, d in items], decode.STATE_NAMES)
-        self._undecodable(TOPICS['state'], int((~ok).sum()))
-        log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
-        stamp, values = stamp[ok], values[ok]
+    def _controller_states(self, states: Dict[str, np.ndarray]) -> None:
+        stamp, values, log_ns, runs = (states['stamp'], states['values'], states['log'],
+                                       states['runs'])
         if len(stamp) == 0:
             return
-        # a stamp that goes back is a reset only when it restarts near 0; else out of order
-        prev = np.concatenate([[self._last_state_ns if self._last_state_ns is not None
-                                else stamp[0] - 1], stamp[:-1]])
-        period = self.segments.period_ns or 0
-        back = stamp <= prev
-        disorder = back & (stamp > period)
-        if disorder.any():
-            self.out.out_of_order += int(disorder.sum())
-            keep = ~disorder
-            stamp, values, log_ns = stamp[keep], values[keep], log_ns[keep]
-            if len(stamp) == 0:
-                return
         has_x3 = bool(np.isfinite(values[:, 7]).any() or np.isfinite(values[:, 8]).any())
         if self.out.state_has_x3 is None or not has_x3:
             self.out.state_has_x3 = has_x3
         self._last_state_ns = int(stamp[-1])
+        self._last_run = int(runs[-1])
         self._log_of_last_state = int(log_ns[-1])
         col = {name: values[:, j] for j, name in enumerate(decode.STATE_NAMES)}
         t = stamp * 1e-9
@@ -333,30 +504,58 @@ class BagAnalyzer:
             self.out.first_stamp_s = float(t[0])
         self.out.last_stamp_s = float(t[-1])
         self.out.samples += len(t)
-        self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]))
+        col['run'] = runs.astype(float)
+        self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]), log_ns)
         columns = {'t': t, 'y': col['y'], 'r': col['r'], 'e': col['e'], 'k_p': col['k_p'],
                    'k_v': col['k_v'], 'x3': col['x3'], 'x4': col['x4']}
-        starts = [c.stamp_ns for c in self.config.changes
-                  if c.node == CONTROLLER_NODE and c.stamp_ns is not None]
-        changes = [int(i) for i in np.searchsorted(stamp, starts, side='left')
-                   if 0 <= i < len(stamp)]
-        changes = [i for i, s in zip(changes, starts) if int(stamp[i]) == s]
         self._seg_log = log_ns
-        self.segments.add(stamp, columns, changes)
-        self.response.extend({k: v for k, v in columns.items() if k != 'x4'})
+        self.segments.add(stamp, columns, self._change_rows(stamp, runs), runs)
+        self._classify_gaps()
+        origin = self._origins(runs)
+        self.response.extend({'t': t - origin * 1e-9, 'y': col['y'], 'r': col['r'],
+                              'e': col['e'], 'k_p': col['k_p'], 'k_v': col['k_v'],
+                              'x3': col['x3']})
+
+    def _origins(self, runs: np.ndarray) -> np.ndarray:
+        """Return the stamp of time 0 of each row's run (ns)."""
+        origins = np.array([r.origin_ns for r in self.runs.runs], dtype=np.int64)
+        return origins[runs]
+
+    def _change_rows(self, stamp: np.ndarray, runs: np.ndarray) -> List[int]:
+        """
+        Return the rows at which an accepted controller change starts, each once.
+
+        A change applies from the first sample of its own run at or after its stamp (that
+        sample can lie after a gap).
+        """
+        rows = []
+        for c in self.config.changes:
+            key = (c.run, c.sequence)
+            if c.node != CONTROLLER_NODE or c.stamp_ns is None or key in self._applied:
+                continue
+            mine = np.nonzero((runs == c.run) & (stamp >= c.stamp_ns))[0]
+            if len(mine):
+                self._applied.add(key)
+                rows.append(int(mine[0]))
+        return rows
 
     # -- monitor ----------------------------------------------------------------------------
     def _poles(self, items: List[Tuple[int, bytes]]) -> None:
         stamp, poles, count, ok = decode.poles([d for _, d in items], POLE_WIDTH)
         self._undecodable(TOPICS['poles'], int((~ok).sum()))
         stamp, poles, count = stamp[ok], poles[ok], count[ok]
-        found, state = self.states.lookup(stamp)
+        log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
+        # the state of the message's own run: the last one of its stamp logged before it
+        found, state = self.states.lookup(stamp, log_ns)
         model = self.config.model()
         for i in range(len(stamp)):
             s = int(stamp[i])
-            pole_model = self.config.pole_model(s)
-            again = self._last_poles_ns is not None and s <= self._last_poles_ns
-            self._last_poles_ns = s if not again else self._last_poles_ns
+            run = int(state[i, 6]) if found[i] else self._last_run
+            pole_model = self.config.pole_model(s, run)
+            again = (self._last_poles_ns is not None and run == self._last_poles_run
+                     and s <= self._last_poles_ns)
+            if not again:
+                self._last_poles_ns, self._last_poles_run = s, run
             recorded = poles[i]
             if count[i] > POLE_WIDTH:
                 recorded = np.full(POLE_WIDTH + 1, np.nan, dtype=complex)  # cannot match
@@ -364,26 +563,38 @@ class BagAnalyzer:
                 self.check.seen += 1
                 self.check.unpaired += 1
                 continue
-            self.check.poles(s, recorded, state[i] if found[i] else None, model, pole_model,
+            self.check.poles(s, recorded, state[i, :6] if found[i] else None, model, pole_model,
                              reevaluation=again,
-                             controller=self.config.controller(s) if again else None)
-        self.pole_trace.extend({'t': stamp * 1e-9, 'e': state[:, 0], 'poles': poles})
+                             controller=self.config.controller(s, run) if again else None)
+        self.pole_trace.extend({'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
+                                'poles': poles})
+
+    def _relative_s(self, stamp: np.ndarray, found: np.ndarray, state: np.ndarray
+                    ) -> np.ndarray:
+        """Return seconds from the run's start of monitor stamps (their paired state's run)."""
+        runs = np.where(found, np.nan_to_num(state[:, 6]), self._last_run).astype(np.int64)
+        if not self.runs.runs:
+            return stamp * 1e-9
+        runs = np.clip(runs, 0, len(self.runs.runs) - 1)
+        return (stamp - self._origins(runs)) * 1e-9
 
     def _dominant(self, items: List[Tuple[int, bytes]]) -> None:
         stamp, values, ok = decode.named_columns([d for _, d in items], decode.DOMINANT_NAMES)
         self._undecodable(TOPICS['dominant'], int((~ok).sum()))
         stamp, values = stamp[ok], values[ok]
-        _found, state = self.states.lookup(stamp)
+        log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
+        found, state = self.states.lookup(stamp, log_ns)
         for i in range(len(stamp)):
             self.check.dominant(int(stamp[i]), values[i])
-        columns = {'t': stamp * 1e-9, 'e': state[:, 0], 'k_p': state[:, 1], 'k_v': state[:, 2]}
+        columns = {'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
+                   'k_p': state[:, 1], 'k_v': state[:, 2]}
         columns.update({n: values[:, j] for j, n in enumerate(decode.DOMINANT_NAMES)})
         self.dominant_trace.extend(columns)
 
     # -- segments ---------------------------------------------------------------------------
-    def _on_open(self, start_ns: int) -> Dict[str, object]:
-        return {'sequence': self.config.sequence(CONTROLLER_NODE, start_ns),
-                'controller': self.config.controller_summary(start_ns)}
+    def _on_open(self, start_ns: int, run: int) -> Dict[str, object]:
+        return {'sequence': self.config.sequence(CONTROLLER_NODE, start_ns, run),
+                'controller': self.config.controller_summary(start_ns, run)}
 
     def _on_segment(self, seg: SegmentData) -> None:
         c = seg.columns
@@ -392,16 +603,21 @@ class BagAnalyzer:
         missing: List[str] = []
         metrics = step_metrics(t, y, step_time_s=t0, initial_value=seg.initial_value,
                                reference=float(c['r'][0]), band=self.options.band)
-        whole = seg.start_known and seg.end not in ('gap', 'end')
+        whole = seg.start_known
         if seg.end == 'end':
             # the end of the data is the end of the run only when nothing after it was lost
             whole = seg.start_known and self._tail_intact()
-            if not whole:
+            if not whole and seg.start_known:
                 missing.append('the data ends where the bag is damaged or cut off')
         if not seg.start_known:
             missing.append('its step lies in missing data')
-        if seg.end == 'gap':
-            missing.append('samples are missing inside it')
+        gaps_s = [(a * 1e-9, b * 1e-9) for a, b in seg.gaps]
+        bounds = metric_bounds(t, y, c['x4'], gaps_s, metrics.initial_value,
+                               metrics.final_value, self.options.band)
+        wide = too_wide(bounds, metrics.rise_time_s) if seg.kind == 'step' else []
+        for name in wide:
+            missing.append(f'a gap at the {name} crossing is longer than '
+                           f'{MAX_GAP_FRACTION:g} of the rise time')
         settled = (math.isfinite(metrics.settling_time_s)
                    and float(t[-1]) - t0 - metrics.settling_time_s >= self.options.min_hold_s
                    - 1e-12)
@@ -419,9 +635,20 @@ class BagAnalyzer:
             metrics = StepMetrics(metrics.step_time_s, metrics.initial_value, nan,
                                   metrics.reference, nan, nan, nan, nan, nan, nan,
                                   metrics.settling_band)
+        elif wide:
+            metrics = replace(
+                metrics,
+                rise_time_s=nan if 'rise' in wide else metrics.rise_time_s,
+                settling_time_s=nan if 'settling' in wide else metrics.settling_time_s,
+                overshoot_pct=nan if 'peak' in wide else metrics.overshoot_pct,
+                peak_value=nan if 'peak' in wide else metrics.peak_value,
+                peak_time_s=nan if 'peak' in wide else metrics.peak_time_s)
         if not seg.start_known:
             metrics = StepMetrics(nan, nan, metrics.final_value, metrics.reference,
                                   *([nan] * 6), metrics.settling_band)
+        origin_s = self._run_origin_ns(seg.run) * 1e-9
+        if math.isfinite(metrics.step_time_s):
+            metrics = replace(metrics, step_time_s=metrics.step_time_s - origin_s)
         model = self.config.model()
         reports: List[Optional[PoleReport]] = []
         times: List[Optional[float]] = []
@@ -460,7 +687,12 @@ class BagAnalyzer:
             report_times_s=times, result=result,
             controller=ctx.get('controller'),  # type: ignore[arg-type]
             sequence=ctx.get('sequence'),  # type: ignore[arg-type]
-            last_log_ns=self._log_of_last_state, missing=missing))
+            last_log_ns=self._log_of_last_state, missing=missing, run=seg.run,
+            bounds=bounds, gaps=[(a - origin_s, b - origin_s) for a, b in gaps_s]))
+
+    def _run_origin_ns(self, run: int) -> int:
+        runs = self.runs.runs
+        return runs[run].origin_ns if 0 <= run < len(runs) else 0
 
     def _tail_intact(self) -> bool:
         integrity = self.out.integrity
@@ -473,11 +705,17 @@ class BagAnalyzer:
     def _finish(self) -> None:
         out = self.out
         config = self.config
-        problems = out.problems
+        add = self._problem
         integrity = out.integrity
         out.pole_check = self.check.summary()
         out.preset_label = config.preset_name()
-        out.gaps = [(a * 1e-9, b * 1e-9) for a, b in self.segments.gaps]
+        out.runs = list(self.runs.runs)
+        out.out_of_order = self.runs.out_of_order
+        self._classify_gaps()
+        for (a, b), run, (kind, missing) in zip(self.segments.gaps, self.segments.gap_runs,
+                                                self._gap_kinds):
+            origin = self._run_origin_ns(run)
+            out.gaps.append(Gap(run, (a - origin) * 1e-9, (b - origin) * 1e-9, missing, kind))
         for seg in out.segments:
             seg.result = _with_preset(seg.result, out.preset_label)
         model = config.model()
@@ -492,68 +730,81 @@ class BagAnalyzer:
                          f'{damage.log_end_ns * 1e-9:.3f} s' if damage.log_end_ns is not None
                          else '')
             names = f', topics {", ".join(damage.topics)}' if damage.topics else ''
-            problems.append(f'damaged bag: {Path(damage.file).name} at byte {damage.offset}: '
-                            f'{damage.kind} ({damage.detail}){where}{names}')
+            add(f'damaged bag: {Path(damage.file).name} at byte {damage.offset}: '
+                f'{damage.kind} ({damage.detail}){where}{names}', kind='damaged bag')
         for file in integrity.unfinished:
             if integrity.ended.get(file, False):
-                problems.append(f'{Path(file).name}: the summary or footer is cut off or '
-                                'damaged (the data section was read whole); ros2 bag and the '
-                                'mcap tools may refuse the file: ebac_recover_bag rewrites it')
+                add(f'{Path(file).name}: the summary or footer is cut off or '
+                    'damaged (the data section was read whole); ros2 bag and the '
+                    'mcap tools may refuse the file: ebac_recover_bag rewrites it')
         expected = integrity.expected_counts
         if expected is not None:
             for topic in READ_TOPICS:
                 lost = expected.get(topic, 0) - out.counts.get(topic, 0)
                 if lost > 0:
-                    problems.append(f'{topic}: {lost} of {expected[topic]} messages missing')
-        for a, b in out.gaps:
-            problems.append(f'{TOPICS["state"]}: samples missing between sample times '
-                            f'{a:.6f} s and {b:.6f} s')
+                    add(f'{topic}: {lost} of {expected[topic]} messages missing')
+        for gap in out.gaps:
+            why = (GAP_LOOP if gap.kind == 'loop' else GAP_RECORDER)
+            add(f'{TOPICS["state"]}: {gap.missing} sample(s) missing in run {gap.run} between '
+                f'{gap.start_s:.6f} s and {gap.end_s:.6f} s ({why})', kind=f'gap {gap.kind}',
+                run=gap.run, start_s=gap.start_s, end_s=gap.end_s, count=gap.missing)
         if not all(integrity.ended.get(f, False) for f in integrity.files) and out.samples:
-            problems.append(f'{TOPICS["state"]}: the bag is cut off: nothing after sample time '
-                            f'{out.last_stamp_s:.6f} s is known')
+            last = out.runs[-1] if out.runs else None
+            when = (f'{last.relative_s(last.last_stamp_ns):.6f} s of run {last.index}'
+                    if last is not None else f'{out.last_stamp_s:.6f} s')
+            add(f'{TOPICS["state"]}: the bag is cut off: nothing after sample time {when} '
+                'is known')
         for node in NODES:
             source = config.source(node)
             if source == MISSING:
                 need = {MODEL_NODE: 'the model (poles, pole check)',
                         CONTROLLER_NODE: 'the gains per segment',
                         MONITOR_NODE: 'the pole model of the monitor (pole check)'}[node]
-                problems.append(f'no /{node}/config in the bag: {need} not known; no preset is '
-                                'assumed (name one with --preset)')
+                add(f'no /{node}/config in the bag: {need} not known; no preset is '
+                    'assumed (name one with --preset)')
             elif source == FROM_PRESET:
-                problems.append(f'no /{node}/config in the bag: its configuration is taken from '
-                                f'preset {config.preset!r} (the --preset choice)')
+                add(f'no /{node}/config in the bag: its configuration is taken from '
+                    f'preset {config.preset!r} (the --preset choice)')
         if config.source(MODEL_NODE) != MISSING and model is None:
-            problems.append('the joint_sim configuration does not give a valid model')
+            add('the joint_sim configuration does not give a valid model')
         for change in config.late:
-            problems.append(f'/{change.node}/config sequence {change.sequence} (from sample '
-                            f'time {change.stamp_ns * 1e-9:.6f} s) came after later samples; '
-                            'the segments were not split there')
+            at = self._run_origin_ns(change.run)
+            add(f'/{change.node}/config sequence {change.sequence} (from sample time '
+                f'{(change.stamp_ns - at) * 1e-9:.6f} s of run {change.run}) came after later '
+                'samples; the segments were not split there', kind='late config')
         if config.invalid:
-            problems.append(f'{config.invalid} config message(s) could not be parsed')
+            add(f'{config.invalid} config message(s) could not be parsed')
         if out.samples == 0:
-            problems.append(f'no controller states ({TOPICS["state"]}) in the bag')
+            add(f'no controller states ({TOPICS["state"]}) in the bag')
         elif not out.segments:
-            problems.append('no step of the reference r found')
+            add('no step of the reference r found')
         if out.state_has_x3 is False:
-            problems.append(f'{TOPICS["state"]} has no x3/x4 (a bag recorded before the 9-field '
-                            'state): the poles and the pole check are not computed')
+            add(f'{TOPICS["state"]} has no x3/x4 (a bag recorded before the 9-field '
+                'state): the poles and the pole check are not computed')
         if out.out_of_order:
-            problems.append(f'{out.out_of_order} controller state(s) out of stamp order '
-                            '(dropped)')
-        if self.segments.resets:
-            problems.append(f'{self.segments.resets} reset(s): sample times went back to 0')
+            add(f'{out.out_of_order} controller state(s) out of stamp order '
+                '(dropped)')
         for topic, n in out.undecodable.items():
-            problems.append(f'{n} message(s) on {topic} could not be decoded')
+            add(f'{n} message(s) on {topic} could not be decoded')
         for seg in out.segments:
             for reason in seg.missing:
                 start = seg.metrics.step_time_s
                 at = f'at {start:.6g} s' if math.isfinite(start) else 'start unknown'
-                problems.append(f'segment {seg.index} ({seg.kind} {at}): metrics absent: '
-                                f'{reason}')
+                add(f'segment {seg.index} ({seg.kind} {at} in run {seg.run}): metrics absent: '
+                    f'{reason}', kind='metrics absent', run=seg.run,
+                    start_s=start if math.isfinite(start) else None)
         pc = out.pole_check
         if pc['mismatches']:
-            problems.append(f'{pc["mismatches"]} monitor pole message(s) differ from the '
-                            f'recomputed poles by more than {pc["tolerance"]:g}')
+            add(f'{pc["mismatches"]} monitor pole message(s) differ from the '
+                f'recomputed poles by more than {pc["tolerance"]:g}')
+
+    def _problem(self, text: str, kind: Optional[str] = None, run: Optional[int] = None,
+                 start_s: Optional[float] = None, end_s: Optional[float] = None,
+                 count: int = 1) -> None:
+        """List a problem (``kind`` groups the ones the summary counts together)."""
+        self.out.problems.append(text)
+        self.out.problem_records.append(Problem(kind or text, text, run, start_s, end_s,
+                                                count))
 
 
 def _with_preset(result: ReproductionResult, preset: str) -> ReproductionResult:

@@ -78,6 +78,7 @@ class ConfigChange:
     sequence: int
     stamp_ns: Optional[int]
     changed: Mapping[str, Tuple[Any, Any]]
+    run: int = 0
 
 
 @dataclass
@@ -102,10 +103,18 @@ class ConfigTracker:
         """Load the user's preset."""
         self.preset_values = load_preset(self.preset) if self.preset else {}
         self._model: Optional[Tuple[int, Optional[LoopModel]]] = None
+        self.runs: Dict[Tuple[str, int], int] = {}
         self._controllers: Dict[int, Optional[EbacParams]] = {}
 
-    def on_message(self, data: bytes, processed_upto_ns: Optional[int]) -> Optional[NodeConfig]:
-        """Take one raw config message; return it when it is new (repeats are ignored)."""
+    def on_message(self, data: bytes, processed_upto_ns: Optional[int], run: int = 0,
+                   processed_run: Optional[int] = None) -> Optional[NodeConfig]:
+        """
+        Take one raw config message; return it when it is new (repeats are ignored).
+
+        ``run`` is the run it was recorded in: a change applies from its stamp in that run
+        and stays in effect in the runs after it. ``processed_upto_ns`` and
+        ``processed_run`` are the last sample already split into segments.
+        """
         try:
             config = parse_config(data)
         except (ValueError, TypeError):
@@ -117,16 +126,19 @@ class ConfigTracker:
         if any(c.sequence == config.sequence for c in history):
             return None  # a transient-local repeat (a late subscriber, a re-recorded replay)
         previous = history[-1] if history else None
+        self.runs[(config.node, config.sequence)] = int(run)
         history.append(config)
         history.sort(key=lambda c: c.sequence)
         if previous is not None and config.sequence > previous.sequence:
             changed = {k: (previous.parameters.get(k), v) for k, v in config.parameters.items()
                        if not _same(previous.parameters.get(k), v)}
-            change = ConfigChange(config.node, config.sequence, config.stamp_ns, changed)
+            change = ConfigChange(config.node, config.sequence, config.stamp_ns, changed,
+                                  int(run))
             self.changes.append(change)
             # only the controller's changes split segments; joint_sim's reset (stamp 0) does not
             if (config.node == CONTROLLER_NODE and config.stamp_ns is not None
-                    and processed_upto_ns is not None and config.stamp_ns <= processed_upto_ns):
+                    and processed_upto_ns is not None and config.stamp_ns <= processed_upto_ns
+                    and (processed_run is None or processed_run == run)):
                 self.late.append(change)
         self._model = None
         self._controllers.clear()
@@ -141,27 +153,40 @@ class ConfigTracker:
             return FROM_PRESET
         return MISSING
 
-    def values(self, node: str, stamp_ns: Optional[int] = None) -> Optional[Mapping[str, Any]]:
-        """Return ``node``'s parameters in effect at sample ``stamp_ns`` (None: the last)."""
-        history = self.configs.get(node)
-        if not history:
-            return self.preset_values.get(node)
-        current = history[0]
-        for config in history[1:]:
-            if stamp_ns is None or config.stamp_ns is None or config.stamp_ns <= stamp_ns:
-                current = config
-        return current.parameters
+    def _current(self, node: str, stamp_ns: Optional[int], run: Optional[int]
+                 ) -> Optional[NodeConfig]:
+        """
+        Return ``node``'s record in effect at sample ``stamp_ns`` of ``run``.
 
-    def sequence(self, node: str, stamp_ns: Optional[int] = None) -> Optional[int]:
-        """Return the sequence number of ``node``'s configuration at ``stamp_ns``."""
+        Every record of an earlier run is in effect; one of ``run`` from its stamp on (None:
+        the last record; ``run`` None: stamps alone, one run).
+        """
         history = self.configs.get(node)
         if not history:
             return None
         current = history[0]
         for config in history[1:]:
-            if stamp_ns is None or config.stamp_ns is None or config.stamp_ns <= stamp_ns:
+            own = self.runs.get((node, config.sequence), 0)
+            if run is not None and own > run:
+                continue
+            if stamp_ns is None or config.stamp_ns is None or config.stamp_ns <= stamp_ns or \
+                    (run is not None and own < run):
                 current = config
-        return current.sequence
+        return current
+
+    def values(self, node: str, stamp_ns: Optional[int] = None, run: Optional[int] = None
+               ) -> Optional[Mapping[str, Any]]:
+        """Return ``node``'s parameters in effect at sample ``stamp_ns`` of ``run``."""
+        current = self._current(node, stamp_ns, run)
+        if current is None:
+            return self.preset_values.get(node)
+        return current.parameters
+
+    def sequence(self, node: str, stamp_ns: Optional[int] = None, run: Optional[int] = None
+                 ) -> Optional[int]:
+        """Return the sequence number of ``node``'s configuration at ``stamp_ns`` of ``run``."""
+        current = self._current(node, stamp_ns, run)
+        return None if current is None else current.sequence
 
     def model(self) -> Optional[LoopModel]:
         """Return the loop model of joint_sim's configuration (None: missing or invalid)."""
@@ -170,18 +195,20 @@ class ConfigTracker:
             self._model = (key, _build_or_none(build_model, self.values(MODEL_NODE)))
         return self._model[1]
 
-    def controller(self, stamp_ns: Optional[int] = None) -> Optional[EbacParams]:
+    def controller(self, stamp_ns: Optional[int] = None, run: Optional[int] = None
+                   ) -> Optional[EbacParams]:
         """Return the controller's gain law at ``stamp_ns`` (None: missing or invalid)."""
-        seq = self.sequence(CONTROLLER_NODE, stamp_ns)
+        seq = self.sequence(CONTROLLER_NODE, stamp_ns, run)
         key = -1 if seq is None else seq
         if key not in self._controllers:
-            self._controllers[key] = _build_or_none(build_controller,
-                                                    self.values(CONTROLLER_NODE, stamp_ns))
+            self._controllers[key] = _build_or_none(
+                build_controller, self.values(CONTROLLER_NODE, stamp_ns, run))
         return self._controllers[key]
 
-    def pole_model(self, stamp_ns: Optional[int] = None) -> Optional[str]:
+    def pole_model(self, stamp_ns: Optional[int] = None, run: Optional[int] = None
+                   ) -> Optional[str]:
         """Return the monitor's pole model at ``stamp_ns`` (None: no configuration)."""
-        values = self.values(MONITOR_NODE, stamp_ns)
+        values = self.values(MONITOR_NODE, stamp_ns, run)
         return None if values is None else str(values.get('pole_model', 'realizable'))
 
     def period_ns(self) -> Optional[int]:
@@ -192,9 +219,10 @@ class ConfigTracker:
         except (KeyError, TypeError, ValueError):
             return None
 
-    def controller_summary(self, stamp_ns: Optional[int] = None) -> Optional[Dict[str, Any]]:
-        """Return the controller's gain parameters at ``stamp_ns`` (for tables)."""
-        values = self.values(CONTROLLER_NODE, stamp_ns)
+    def controller_summary(self, stamp_ns: Optional[int] = None, run: Optional[int] = None
+                           ) -> Optional[Dict[str, Any]]:
+        """Return the controller's gain parameters at ``stamp_ns`` of ``run`` (for tables)."""
+        values = self.values(CONTROLLER_NODE, stamp_ns, run)
         if values is None:
             return None
         return {k: values.get(k) for k in CONTROLLER_KEYS}
@@ -221,9 +249,18 @@ class ConfigTracker:
         return 'recorded'
 
 
-def changes_table(changes: List[ConfigChange]) -> List[Dict[str, Any]]:
-    """Return the changes as JSON-ready dicts (times on the samples' axis)."""
-    return [{'node': c.node, 'sequence': c.sequence,
-             'sample_time_s': None if c.stamp_ns is None else c.stamp_ns * 1e-9,
+def changes_table(changes: List[ConfigChange],
+                  relative: Optional[Callable[[int, Optional[int]], Optional[float]]] = None
+                  ) -> List[Dict[str, Any]]:
+    """
+    Return the changes as JSON-ready dicts.
+
+    ``relative(run, stamp_ns)`` gives the time from the run's start (default: the stamp in s).
+    """
+    def when(c: ConfigChange) -> Optional[float]:
+        if relative is not None:
+            return relative(c.run, c.stamp_ns)
+        return None if c.stamp_ns is None else c.stamp_ns * 1e-9
+    return [{'node': c.node, 'sequence': c.sequence, 'run': c.run, 'sample_time_s': when(c),
              'changed': {k: {'old': old, 'new': new} for k, (old, new) in c.changed.items()}}
             for c in changes]

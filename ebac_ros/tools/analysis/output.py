@@ -76,17 +76,37 @@ def segment_dict(seg: SegmentResult) -> Dict[str, Any]:
         'zeta_t0': r.dominant_t0.zeta, 'wn_t0_rad_s': r.dominant_t0.wn_rad_s,
         'bandwidth_t0_rad_s': r.dominant_t0.bandwidth_rad_s,
         'controller': seg.controller, 'config_sequence': seg.sequence,
+        'run': seg.run, 'gaps': len(seg.gaps),
+        'gap_max_s': max((b - a for a, b in seg.gaps), default=0.0),
+        'rise_time_bound_s': seg.bounds.rise_time_s,
+        'settling_time_bound_s': seg.bounds.settling_time_s,
+        'peak_time_bound_s': seg.bounds.peak_time_s,
+        'peak_value_bound': seg.bounds.peak_value,
+        'overshoot_bound_pct': seg.bounds.overshoot_pct,
     }
     return _plain(out)
 
 
-def _change_groups(changes: Sequence[ConfigChange]) -> List[Tuple[float, List[ConfigChange]]]:
-    groups: Dict[float, List[ConfigChange]] = {}
-    for change in changes:
+def _change_groups(analysis: BagAnalysis
+                   ) -> List[Tuple[Tuple[int, float], List[ConfigChange]]]:
+    """Return the changes grouped by (run, seconds from the run's start)."""
+    config = analysis.config
+    groups: Dict[Tuple[int, float], List[ConfigChange]] = {}
+    for change in (config.changes if config is not None else []):
         if change.stamp_ns is None or not change.changed:
             continue  # a republished configuration (joint_sim after a reset) changes nothing
-        groups.setdefault(round(change.stamp_ns * 1e-9, 9), []).append(change)
+        groups.setdefault((change.run, round(_relative(analysis, change.run, change.stamp_ns)
+                                             or 0.0, 9)), []).append(change)
     return sorted(groups.items())
+
+
+def _relative(analysis: BagAnalysis, run: int, stamp_ns: Optional[int]) -> Optional[float]:
+    """Return seconds from the start of ``run`` of a stamp."""
+    if stamp_ns is None:
+        return None
+    if 0 <= run < len(analysis.runs):
+        return analysis.runs[run].relative_s(stamp_ns)
+    return stamp_ns * 1e-9
 
 
 def _change_text(change: ConfigChange) -> str:
@@ -98,13 +118,11 @@ def _change_text(change: ConfigChange) -> str:
 def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
     """Return, per configuration change, the segments just before and after it compared."""
     segments = [segment_dict(s) for s in analysis.segments]
-    config = analysis.config
     out = []
-    for time_s, group in _change_groups(config.changes if config is not None else []):
-        before = [s for s in segments if s['step_time_s'] is not None
-                  and s['step_time_s'] < time_s - 1e-12]
-        after = [s for s in segments if s['step_time_s'] is not None
-                 and s['step_time_s'] >= time_s - 1e-12]
+    for (run, time_s), group in _change_groups(analysis):
+        own = [s for s in segments if s['run'] == run and s['step_time_s'] is not None]
+        before = [s for s in own if s['step_time_s'] < time_s - 1e-12]
+        after = [s for s in own if s['step_time_s'] >= time_s - 1e-12]
         b = before[-1] if before else None
         a = after[0] if after else None
         metrics = {}
@@ -113,7 +131,7 @@ def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
             va = a[key] if a is not None else None
             delta = va - vb if isinstance(va, float) and isinstance(vb, float) else None
             metrics[key] = {'before': vb, 'after': va, 'delta': delta}
-        out.append({'time_s': time_s, 'changes': [_change_text(c) for c in group],
+        out.append({'run': run, 'time_s': time_s, 'changes': [_change_text(c) for c in group],
                     'before_segment': b['index'] if b is not None else None,
                     'after_segment': a['index'] if a is not None else None,
                     'metrics': metrics})
@@ -143,9 +161,29 @@ def integrity_dict(analysis: BagAnalysis) -> Dict[str, Any]:
         'missing_messages': None if expected is None else {
             t: expected[t] - analysis.counts.get(t, 0) for t in sorted(expected)
             if t in READ_TOPICS and expected[t] > analysis.counts.get(t, 0)},
-        'sample_gaps_s': [list(g) for g in analysis.gaps],
-        'last_sample_s': analysis.last_stamp_s,
+        'sample_gaps_s': [[g.start_s, g.end_s] for g in analysis.gaps],
+        'sample_gaps': gaps_summary(analysis),
+        'last_sample_s': (analysis.runs[-1].relative_s(analysis.runs[-1].last_stamp_ns)
+                          if analysis.runs else None),
     })
+
+
+def gaps_summary(analysis: BagAnalysis) -> Dict[str, Any]:
+    """Return the gaps of the controller states counted by kind (loop, recorder)."""
+    out: Dict[str, Any] = {}
+    for kind in ('loop', 'recorder'):
+        mine = [g for g in analysis.gaps if g.kind == kind]
+        out[kind] = {'gaps': len(mine), 'samples': sum(g.missing for g in mine),
+                     'longest_s': max((g.end_s - g.start_s for g in mine), default=0.0)}
+    return out
+
+
+def runs_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
+    """Return the runs of the bag: why each starts, its samples and length."""
+    return [{'index': r.index, 'reason': r.reason, 'samples': r.samples,
+             'duration_s': (r.last_stamp_ns - r.first_stamp_ns) * 1e-9,
+             'first_sample_s': r.relative_s(r.first_stamp_ns),
+             'start_stamp_s': r.first_stamp_ns * 1e-9} for r in analysis.runs]
 
 
 def config_dict(analysis: BagAnalysis) -> Dict[str, Any]:
@@ -182,14 +220,16 @@ def bag_dict(analysis: BagAnalysis) -> Dict[str, Any]:
         'last_stamp_s': analysis.last_stamp_s,
         'pole_check': analysis.pole_check,
         'config': config_dict(analysis),
-        'config_changes': changes_table(config.changes),
+        'config_changes': changes_table(config.changes,
+                                        lambda run, stamp: _relative(analysis, run, stamp)),
+        'runs': runs_table(analysis),
         'change_comparisons': change_comparisons(analysis),
         'monitor_summary': _monitor_summary(analysis),
         'options': {'band': analysis.options.band,
                     'max_segment_s': analysis.options.max_segment_s,
                     'min_hold_s': analysis.options.min_hold_s,
                     'pole_check_max': analysis.options.pole_check_max},
-        'problems': list(analysis.problems),
+        'problems': analysis.problem_summary,
         'elapsed_s': analysis.elapsed_s,
         'messages_read': analysis.messages_read,
     }))
@@ -271,16 +311,17 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def _segments_table(segments: List[Dict[str, Any]]) -> str:
-    header = ('#', 'kind', 'start (s)', 'r', 'y0', 'final y', 'rise (s)', 'settling (s)',
-              'overshoot %', 'peak y', 'zeta(0)', 'samples', 'end', 'whole',
-              'K_pf / K_vf / alpha / beta / law')
+    header = ('#', 'run', 'kind', 'start (s)', 'r', 'y0', 'final y', 'rise (s)', '+-',
+              'settling (s)', '+-', 'overshoot %', 'peak y', 'zeta(0)', 'samples', 'gaps',
+              'end', 'whole', 'K_pf / K_vf / alpha / beta / law')
     rows = []
     for s in segments:
         c = s['controller'] or {}
-        rows.append((s['index'], s['kind'], s['step_time_s'], s['reference'],
+        rows.append((s['index'], s['run'], s['kind'], s['step_time_s'], s['reference'],
                      s['initial_value'], s['final_value'], s['rise_time_s'],
-                     s['settling_time_s'], s['overshoot_pct'], s['peak_value'], s['zeta_t0'],
-                     s['samples'], s['end'], s['whole'],
+                     s['rise_time_bound_s'], s['settling_time_s'], s['settling_time_bound_s'],
+                     s['overshoot_pct'], s['peak_value'], s['zeta_t0'],
+                     s['samples'], s['gaps'], s['end'], s['whole'],
                      f'{_fmt(c.get("k_pf"))} / {_fmt(c.get("k_vf"))} / {_fmt(c.get("alpha"))}'
                      f' / {_fmt(c.get("beta"))} / {c.get("law", "-")}'))
     return md_table(header, rows)
@@ -294,13 +335,16 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
              f'- file: `{doc["bag"]}` ({doc["size_bytes"] / 1e6:.2f} MB; '
              f'{"complete" if doc["complete"] else "**damaged or incomplete**"}, '
              f'{integ["chunks_read"]} chunks read)',
-             f'- samples (controller states): {doc["samples"]}, sample times '
-             f'{_fmt(doc["first_stamp_s"])} .. {_fmt(doc["last_stamp_s"])} s; read in '
-             f'{doc["elapsed_s"]:.2f} s ({doc["messages_read"]} messages)',
+             f'- samples (controller states): {doc["samples"]} in {len(doc["runs"])} run(s) '
+             + ', '.join(f'{r["index"]} ({r["reason"]}, {_fmt(r["duration_s"])} s)'
+                         for r in doc['runs'][:10])
+             + (' ...' if len(doc['runs']) > 10 else '')
+             + f'; read in {doc["elapsed_s"]:.2f} s ({doc["messages_read"]} messages)',
              '- messages: ' + ', '.join(f'`{t}` {n}' for t, n in sorted(doc['messages'].items())),
              '']
     if doc['problems']:
-        lines += ['### Problems', ''] + [f'- {w}' for w in doc['problems']] + ['']
+        lines += ['### Problems (one line per kind; each one in report.json '
+                  '`problem_list`)', ''] + [f'- {w}' for w in doc['problems']] + ['']
     cfg = doc['config']
     lines += ['### Configuration (from the config topics)', '']
     for node, info in cfg['nodes'].items():
@@ -324,7 +368,7 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
     lines += ['### Configuration changes', '']
     if doc['change_comparisons']:
         for comp in doc['change_comparisons']:
-            lines += [f'At sample time {_fmt(comp["time_s"])} s ('
+            lines += [f'At sample time {_fmt(comp["time_s"])} s of run {comp["run"]} ('
                       + '; '.join(comp['changes']) + f'): segment {_fmt(comp["before_segment"])}'
                       f' before, {_fmt(comp["after_segment"])} after', '']
             lines.append(md_table(('metric', 'before', 'after', 'change'),
@@ -390,6 +434,7 @@ def write_report(out_dir: Path, analyses: Sequence[BagAnalysis],
     full['figures'] = {label: [str(p.relative_to(out_dir)) for p in paths]
                        for label, paths in figures.items()}
     full['trajectories'] = {a.label: _plain(_trajectories(a)) for a in analyses}
+    full['problem_list'] = {a.label: list(a.problems) for a in analyses}
     json_path = out_dir / 'report.json'
     json_path.write_text(dumps(full))
     return md_path, json_path, doc
@@ -405,12 +450,9 @@ def _trajectories(analysis: BagAnalysis) -> Dict[str, Any]:
 
 def figure_markers(analysis: BagAnalysis) -> List[Tuple[float, str]]:
     """Return (sample time, label) of the configuration changes, for the figures."""
-    config = analysis.config
-    if config is None:
-        return []
     return [(time_s, ', '.join(f'{k}={new}' for c in group
                                for k, (_old, new) in c.changed.items())[:40])
-            for time_s, group in _change_groups(config.changes)]
+            for (_run, time_s), group in _change_groups(analysis)]
 
 
 def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:

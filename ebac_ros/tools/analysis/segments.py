@@ -3,15 +3,19 @@ Segments of a streamed run: a segment follows the experiment, and knows whether 
 
 A segment opens at a step of the reference (a change by more than ``MIN_CHANGE``; a reference
 that starts non-zero is a step at the first sample) or at an accepted change of the
-controller's configuration, and ends at the next of these, at a reset (sample times going
-back), at a gap in the samples (more than 1.5 sample periods between two stamps), at the end of
-the data, or ``max_segment_s`` after it opened (bounded memory). Its initial value is the
-output at the sample before it (0 at a run's first sample). The end reason tells the metrics
-whether the segment's data is whole: a gap, or the end of a bag whose tail is damaged, is not.
+controller's configuration, and ends at the next of these, at the start of a new run (a reset,
+a new joint_sim: the caller's run index, or sample times going back), at the end of the data,
+or ``max_segment_s`` after it opened (bounded memory). Its initial value is the output at the
+sample before it (0 at a run's first sample).
+
+A gap in the samples (more than ``GAP_PERIODS`` sample periods between two stamps) is data
+quality, not the end of a step: the segment goes on across it and lists it in ``gaps``; the
+metrics say how much each gap can change them (:mod:`ebac_ros.tools.analysis.bounds`). Only a
+reference that changed inside a gap opens a segment whose start is unknown.
 """
 
-from dataclasses import dataclass
-from typing import Callable, Dict, List, Optional, Sequence
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -42,9 +46,13 @@ class SegmentData:
         False when the segment opened after a gap across which r changed: its step lies in
         the missing data.
     end
-        'step', 'change', 'reset', 'gap', 'end' (the data ends) or 'max_segment'.
+        'step', 'change', 'reset' (a new run), 'end' (the data ends) or 'max_segment'.
     context
         What the caller attached when the segment opened (configuration in effect, ...).
+    run
+        The run the segment belongs to.
+    gaps
+        (before, after) stamps (ns) of each gap inside the segment.
 
     """
 
@@ -55,6 +63,8 @@ class SegmentData:
     start_known: bool
     end: str
     context: Dict[str, object]
+    run: int = 0
+    gaps: List[Tuple[int, int]] = field(default_factory=list)
 
     @property
     def samples(self) -> int:
@@ -78,12 +88,13 @@ class SegmentTracker:
     on_segment
         Called with each finished :class:`SegmentData` (with at least two samples).
     on_open
-        Called when a segment opens, with its first sample's stamp (ns); returns its context.
+        Called when a segment opens, with its first sample's stamp (ns) and its run; returns
+        its context.
 
     """
 
     def __init__(self, max_segment_s: float, on_segment: Callable[[SegmentData], None],
-                 on_open: Optional[Callable[[int], Dict[str, object]]] = None) -> None:
+                 on_open: Optional[Callable[[int, int], Dict[str, object]]] = None) -> None:
         self.max_segment_s = float(max_segment_s)
         self._on_segment = on_segment
         self._on_open = on_open
@@ -98,17 +109,23 @@ class SegmentTracker:
         self._start_known = True
         self._full = False
         self._context: Dict[str, object] = {}
+        self._run = 0
+        self._prev_run: Optional[int] = None
+        self._seg_run = 0
+        self._seg_gaps: List[Tuple[int, int]] = []
         self.count = 0
-        self.gaps: List[tuple] = []
+        self.gaps: List[Tuple[int, int]] = []
+        self.gap_runs: List[int] = []
         self.resets = 0
         self.samples = 0
 
     def add(self, stamp_ns: np.ndarray, columns: Dict[str, np.ndarray],
-            changes: Sequence[int] = ()) -> None:
+            changes: Sequence[int] = (), runs: Optional[np.ndarray] = None) -> None:
         """
         Take the next rows: ``stamp_ns`` (int64, increasing but for resets), every COLUMNS name.
 
-        ``changes`` are the row indices at which a new controller configuration starts.
+        ``changes`` are the row indices at which a new controller configuration starts;
+        ``runs`` the run index of each row (None: a new run where the stamps go back).
         """
         stamp = np.asarray(stamp_ns, dtype=np.int64)
         n = len(stamp)
@@ -124,46 +141,55 @@ class SegmentTracker:
         prev_stamp = np.concatenate([[self._prev_stamp if self._prev_stamp is not None
                                       else stamp[0]], stamp[:-1]])
         step_ns = stamp - prev_stamp
-        reset = step_ns < 0
-        gap = np.zeros(n, dtype=bool)
-        if self.period_ns:
-            gap = step_ns > GAP_PERIODS * self.period_ns
-        prev_r = np.concatenate([[r[0] if self._prev_r is None else self._prev_r], r[:-1]])
-        jump = np.abs(r - prev_r) > MIN_CHANGE
-        new_run = np.zeros(n, dtype=bool)
+        if runs is None:
+            run = np.cumsum(step_ns < 0) + self._run
+        else:
+            run = np.asarray(runs, dtype=np.int64)
+        prev_run = np.concatenate([[run[0] if self._prev_run is None else self._prev_run],
+                                   run[:-1]])
+        new_run = run != prev_run
+        reset = new_run.copy()
         if self._prev_stamp is None:
             new_run[0] = True
-        new_run |= reset
+        gap = np.zeros(n, dtype=bool)
+        if self.period_ns:
+            gap = (step_ns > GAP_PERIODS * self.period_ns) & ~new_run
+        prev_r = np.concatenate([[r[0] if self._prev_r is None else self._prev_r], r[:-1]])
+        jump = np.abs(r - prev_r) > MIN_CHANGE
         jump[new_run] = np.abs(r[new_run]) > MIN_CHANGE
         change = np.zeros(n, dtype=bool)
         change[[int(i) for i in changes if 0 <= int(i) < n]] = True
-        bounds = np.nonzero(jump | gap | new_run | change)[0]
+        for i in np.nonzero(gap)[0]:
+            self.gaps.append((int(prev_stamp[i]), int(stamp[i])))
+            self.gap_runs.append(int(run[i]))
+        bounds = np.nonzero(jump | new_run | change)[0]
+        inner_gaps = gap & ~(jump | new_run | change)
         start = 0
         for b in [int(i) for i in bounds] + [n]:
             if b > start:
-                self._append(columns, start, b)
+                self._append(columns, start, b, stamp, prev_stamp, inner_gaps)
             if b == n:
                 break
             if reset[b]:
                 self.resets += 1
                 self._close('reset')
-            elif gap[b]:
-                self.gaps.append((int(prev_stamp[b]), int(stamp[b])))
-                self._close('gap')
             elif jump[b] or new_run[b]:
                 self._close('step')
             else:
                 self._close('change')
             y0 = 0.0 if new_run[b] else (float(y[b - 1]) if b > 0 else self._prev_y)
+            self._run = int(run[b])
             if jump[b]:
+                # a reference that changed inside a gap: the step's time is not known
                 self._open('step', int(stamp[b]), y0, start_known=not gap[b])
-            elif change[b] and not gap[b]:
+            elif change[b]:
                 self._open('change', int(stamp[b]), y0, start_known=True)
-            # after a gap with r unchanged the samples belong to no segment
             start = b
         self._prev_r = float(r[-1])
         self._prev_y = float(y[-1])
         self._prev_stamp = int(stamp[-1])
+        self._prev_run = int(run[-1])
+        self._run = int(run[-1])
         self.samples += n
 
     def _open(self, kind: str, start_ns: int, y0: float, start_known: bool) -> None:
@@ -173,9 +199,13 @@ class SegmentTracker:
         self._y0 = y0
         self._start_known = start_known
         self._full = False
-        self._context = self._on_open(start_ns) if self._on_open is not None else {}
+        self._seg_run = self._run
+        self._seg_gaps = []
+        self._context = (self._on_open(start_ns, self._run) if self._on_open is not None
+                         else {})
 
-    def _append(self, columns: Dict[str, np.ndarray], start: int, stop: int) -> None:
+    def _append(self, columns: Dict[str, np.ndarray], start: int, stop: int,
+                stamp: np.ndarray, prev_stamp: np.ndarray, gap: np.ndarray) -> None:
         if self._parts is None or self._full:
             return
         t = np.asarray(columns['t'][start:stop], dtype=float)
@@ -184,6 +214,8 @@ class SegmentTracker:
                                    side='right'))
         if keep < len(t):
             self._full = True
+        for i in np.nonzero(gap[start:start + keep])[0] + start:
+            self._seg_gaps.append((int(prev_stamp[i]), int(stamp[i])))
         for name in COLUMNS:
             self._parts[name].append(np.asarray(columns[name][start:start + keep], dtype=float))
 
@@ -197,7 +229,8 @@ class SegmentTracker:
             self._on_segment(SegmentData(index=self.count, kind=self._kind, columns=cols,
                                          initial_value=self._y0, start_known=self._start_known,
                                          end='max_segment' if self._full else end,
-                                         context=self._context))
+                                         context=self._context, run=self._seg_run,
+                                         gaps=list(self._seg_gaps)))
             self.count += 1
 
     def finish(self) -> None:
