@@ -499,10 +499,11 @@ class BagAnalyzer:
         self._last_run = int(runs[-1])
         self._log_of_last_state = int(log_ns[-1])
         col = {name: values[:, j] for j, name in enumerate(decode.STATE_NAMES)}
-        t = stamp * 1e-9
+        # seconds from the run's start, from integer ns (wall-clock stamps as float lose 0.2 us)
+        t = (stamp - self._origins(runs)) * 1e-9
         if math.isnan(self.out.first_stamp_s):
-            self.out.first_stamp_s = float(t[0])
-        self.out.last_stamp_s = float(t[-1])
+            self.out.first_stamp_s = float(stamp[0] * 1e-9)
+        self.out.last_stamp_s = float(stamp[-1] * 1e-9)
         self.out.samples += len(t)
         col['run'] = runs.astype(float)
         self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]), log_ns)
@@ -511,8 +512,7 @@ class BagAnalyzer:
         self._seg_log = log_ns
         self.segments.add(stamp, columns, self._change_rows(stamp, runs), runs)
         self._classify_gaps()
-        origin = self._origins(runs)
-        self.response.extend({'t': t - origin * 1e-9, 'y': col['y'], 'r': col['r'],
+        self.response.extend({'t': t, 'y': col['y'], 'r': col['r'],
                               'e': col['e'], 'k_p': col['k_p'], 'k_v': col['k_v'],
                               'x3': col['x3']})
 
@@ -565,7 +565,8 @@ class BagAnalyzer:
                 continue
             self.check.poles(s, recorded, state[i, :6] if found[i] else None, model, pole_model,
                              reevaluation=again,
-                             controller=self.config.controller(s, run) if again else None)
+                             controller=self.config.controller(s, run) if again else None,
+                             run=run)
         self.pole_trace.extend({'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
                                 'poles': poles})
 
@@ -585,7 +586,8 @@ class BagAnalyzer:
         log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
         found, state = self.states.lookup(stamp, log_ns)
         for i in range(len(stamp)):
-            self.check.dominant(int(stamp[i]), values[i])
+            self.check.dominant(int(stamp[i]), values[i],
+                                int(state[i, 6]) if found[i] else self._last_run)
         columns = {'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
                    'k_p': state[:, 1], 'k_v': state[:, 2]}
         columns.update({n: values[:, j] for j, n in enumerate(decode.DOMINANT_NAMES)})
@@ -611,7 +613,8 @@ class BagAnalyzer:
                 missing.append('the data ends where the bag is damaged or cut off')
         if not seg.start_known:
             missing.append('its step lies in missing data')
-        gaps_s = [(a * 1e-9, b * 1e-9) for a, b in seg.gaps]
+        origin_ns = self._run_origin_ns(seg.run)
+        gaps_s = [((a - origin_ns) * 1e-9, (b - origin_ns) * 1e-9) for a, b in seg.gaps]
         bounds = metric_bounds(t, y, c['x4'], gaps_s, metrics.initial_value,
                                metrics.final_value, self.options.band)
         wide = too_wide(bounds, metrics.rise_time_s) if seg.kind == 'step' else []
@@ -621,7 +624,7 @@ class BagAnalyzer:
         settled = (math.isfinite(metrics.settling_time_s)
                    and float(t[-1]) - t0 - metrics.settling_time_s >= self.options.min_hold_s
                    - 1e-12)
-        if whole and not settled:
+        if whole and not settled and seg.kind == 'step':
             missing.append(f'the output is not in the band for {self.options.min_hold_s:g} s '
                            'before the segment ends')
         nan = math.nan
@@ -646,9 +649,6 @@ class BagAnalyzer:
         if not seg.start_known:
             metrics = StepMetrics(nan, nan, metrics.final_value, metrics.reference,
                                   *([nan] * 6), metrics.settling_band)
-        origin_s = self._run_origin_ns(seg.run) * 1e-9
-        if math.isfinite(metrics.step_time_s):
-            metrics = replace(metrics, step_time_s=metrics.step_time_s - origin_s)
         model = self.config.model()
         reports: List[Optional[PoleReport]] = []
         times: List[Optional[float]] = []
@@ -688,7 +688,7 @@ class BagAnalyzer:
             controller=ctx.get('controller'),  # type: ignore[arg-type]
             sequence=ctx.get('sequence'),  # type: ignore[arg-type]
             last_log_ns=self._log_of_last_state, missing=missing, run=seg.run,
-            bounds=bounds, gaps=[(a - origin_s, b - origin_s) for a, b in gaps_s]))
+            bounds=bounds, gaps=gaps_s))
 
     def _run_origin_ns(self, run: int) -> int:
         runs = self.runs.runs

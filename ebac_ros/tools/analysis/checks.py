@@ -11,7 +11,7 @@ parameters) is checked with the gains the new parameters give at that sample.
 from collections import OrderedDict
 from dataclasses import dataclass
 import math
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 from ebac_ros.core import analyze_poles, EbacParams, evaluate, LoopModel, PoleReport
 from ebac_ros.core.errors import EbacError
@@ -87,15 +87,16 @@ class PoleCheck:
 
     def __post_init__(self) -> None:
         """Prepare the cache of recent reports for the dominant check."""
-        self._reports: 'OrderedDict[int, PoleReport]' = OrderedDict()
+        self._reports: 'OrderedDict[Tuple[int, int], PoleReport]' = OrderedDict()
 
     def poles(self, stamp_ns: int, recorded: np.ndarray, state: Optional[np.ndarray],
               model: LoopModel, pole_model: str, reevaluation: bool = False,
-              controller: Optional[EbacParams] = None) -> None:
+              controller: Optional[EbacParams] = None, run: int = 0) -> None:
         """
         Check one poles message.
 
-        ``state`` is (e, k_p, k_v, r, x3, x4) of the sample (None or NaN when unpaired).
+        ``state`` is (e, k_p, k_v, r, x3, x4) of the sample (None or NaN when unpaired);
+        ``run`` the run of that sample (stamps repeat after a reset).
         """
         self.seen += 1
         if not reevaluation and (self.seen - 1) % self.stride:
@@ -129,13 +130,13 @@ class PoleCheck:
         if self.max_at_s is None or diff > self.max_relative:
             self.max_relative = diff
             self.max_at_s = stamp_ns * 1e-9
-        self._reports[stamp_ns] = report
+        self._reports[(run, stamp_ns)] = report
         while len(self._reports) > 256:
             self._reports.popitem(last=False)
 
-    def dominant(self, stamp_ns: int, recorded: np.ndarray) -> None:
+    def dominant(self, stamp_ns: int, recorded: np.ndarray, run: int = 0) -> None:
         """Compare a dominant message with the report checked at its stamp (if any)."""
-        report = self._reports.get(stamp_ns)
+        report = self._reports.get((run, stamp_ns))
         if report is None:
             return
         self.dominant_checked += 1

@@ -105,6 +105,7 @@ class SegmentTracker:
         self._parts: Optional[Dict[str, List[np.ndarray]]] = None
         self._kind = 'step'
         self._start_ns = 0
+        self._start_t = 0.0
         self._y0 = 0.0
         self._start_known = True
         self._full = False
@@ -181,9 +182,11 @@ class SegmentTracker:
             self._run = int(run[b])
             if jump[b]:
                 # a reference that changed inside a gap: the step's time is not known
-                self._open('step', int(stamp[b]), y0, start_known=not gap[b])
+                self._open('step', int(stamp[b]), float(columns['t'][b]), y0,
+                           start_known=not gap[b])
             elif change[b]:
-                self._open('change', int(stamp[b]), y0, start_known=True)
+                self._open('change', int(stamp[b]), float(columns['t'][b]), y0,
+                           start_known=True)
             start = b
         self._prev_r = float(r[-1])
         self._prev_y = float(y[-1])
@@ -192,10 +195,12 @@ class SegmentTracker:
         self._run = int(run[-1])
         self.samples += n
 
-    def _open(self, kind: str, start_ns: int, y0: float, start_known: bool) -> None:
+    def _open(self, kind: str, start_ns: int, start_t: float, y0: float,
+              start_known: bool) -> None:
         self._parts = {name: [] for name in COLUMNS}
         self._kind = kind
         self._start_ns = start_ns
+        self._start_t = start_t
         self._y0 = y0
         self._start_known = start_known
         self._full = False
@@ -210,7 +215,7 @@ class SegmentTracker:
             return
         t = np.asarray(columns['t'][start:stop], dtype=float)
         # keep samples up to max_segment_s after the start (a tolerance for rounded stamps)
-        keep = int(np.searchsorted(t - self._start_ns * 1e-9, self.max_segment_s + 1e-9,
+        keep = int(np.searchsorted(t - self._start_t, self.max_segment_s + 1e-9,
                                    side='right'))
         if keep < len(t):
             self._full = True

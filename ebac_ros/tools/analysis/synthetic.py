@@ -187,7 +187,10 @@ class RunBagWriter:
 
     def write_run(self, run: Run, time_offset_s: float = 0.0,
                   monitor: Optional[Tuple[np.ndarray, List[bytes], List[bytes]]] = None,
-                  events: Sequence[Tuple[float, str, Mapping[str, Any]]] = ()) -> None:
+                  events: Sequence[Tuple[float, str, Mapping[str, Any]]] = (),
+                  stamps_ns: Optional[np.ndarray] = None,
+                  keep_state: Optional[np.ndarray] = None,
+                  keep_joint: Optional[np.ndarray] = None) -> None:
         """
         Write every sample of ``run`` (stamps shifted by ``time_offset_s``), interleaved.
 
@@ -195,9 +198,16 @@ class RunBagWriter:
         (e.g. once for a run written many times); by default they are computed here.
         ``events`` are (time_s, node, {param: new value}) accepted changes: the node's next
         configuration is written before the sample at that time, with its stamp.
+        ``stamps_ns`` replaces the sample stamps (a real-time run: wall clock, jitter; log time
+        = stamp + ``log_offset_ns``); ``keep_state`` / ``keep_joint`` (bool per sample, default
+        all) leave out controller states (lost by a recorder) or joint states too (samples
+        the loop skipped are on neither topic).
         """
         n = len(run.t)
-        stamps = np.round((run.t + time_offset_s) * NS).astype(np.int64)
+        stamps = (np.round((run.t + time_offset_s) * NS).astype(np.int64) if stamps_ns is None
+                  else np.asarray(stamps_ns, dtype=np.int64))
+        keep_s = np.ones(n, dtype=bool) if keep_state is None else np.asarray(keep_state)
+        keep_j = np.ones(n, dtype=bool) if keep_joint is None else np.asarray(keep_joint)
         tau = np.zeros(n)
         joint = self._joint.pack_many(stamps, np.column_stack([run.x[:, 0], run.x[:, 2]]),
                                       np.column_stack([run.x[:, 1], run.x[:, 3]]),
@@ -211,7 +221,7 @@ class RunBagWriter:
                 idx = monitor_indices(run.t, self.monitor_period_s)
                 monitor = (idx,) + self.pole_messages(run, idx)
             idx, poles_msgs, dom_msgs = monitor
-            if time_offset_s:
+            if time_offset_s or stamps_ns is not None:
                 poles_msgs = [restamp(m, s) for m, s in zip(poles_msgs, stamps[idx])]
                 dom_msgs = [restamp(m, s) for m, s in zip(dom_msgs, stamps[idx])]
             mon = {int(i): (p, d) for i, p, d in zip(idx, poles_msgs, dom_msgs)}
@@ -223,11 +233,13 @@ class RunBagWriter:
             while pending and pending[0][0] <= run.t[k] + time_offset_s + 1e-12:
                 _time_s, node, changed = pending.pop(0)
                 self.reconfigure(node, changed, int(stamps[k]), log + 50_000)
-            write(topics.JOINT_STATES, joint[k], log + 100_000)
-            write(topics.CONTROLLER_STATE, state[k], log + 200_000)
-            if commands is not None:
-                write(topics.COMMANDS, commands[k], log + 210_000)
-            if k in mon:
+            if keep_j[k]:
+                write(topics.JOINT_STATES, joint[k], log + 100_000)
+            if keep_s[k] and keep_j[k]:
+                write(topics.CONTROLLER_STATE, state[k], log + 200_000)
+                if commands is not None:
+                    write(topics.COMMANDS, commands[k], log + 210_000)
+            if k in mon and keep_j[k]:
                 write(topics.POLES, mon[k][0], log + 300_000)
                 write(topics.DOMINANT, mon[k][1], log + 310_000)
 
