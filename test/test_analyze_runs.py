@@ -71,7 +71,7 @@ def test_removed_states_keep_the_metrics_within_their_bounds(tmp_path, step_run,
     intact = _writer(tmp_path / 'intact.mcap')
     intact.write_run(step_run)
     intact.close()
-    ref, = [s for s in analyze_main(tmp_path / 'intact.mcap')[0]['segments']]
+    ref, = analyze_main(tmp_path / 'intact.mcap')[0]['segments']
     rng = np.random.default_rng(int(fraction * 1000) + (topic == 'both'))
     keep = _drop_mask(len(step_run.t), fraction, rng)
     writer = _writer(tmp_path / 'gaps.mcap')
@@ -213,10 +213,12 @@ def test_a_long_bag_with_many_gaps_prints_at_most_40_lines(tmp_path):
     period = sampled_run(MODEL, EBAC, 3.999, 1e-3, steps=[(0.0, 1.0), (2.0, 0.0)])
     rng = np.random.default_rng(3)
     writer = _writer(tmp_path / 'long.mcap')
-    for i in range(30):                            # 2 minutes, hundreds of gaps of both kinds
+    for i in range(30):                # 2 minutes, 5 runs, hundreds of gaps of both kinds
+        if i and i % 6 == 0:
+            writer.log_offset_ns += 24 * NS    # a new joint_sim: the stamps start at 0 again
         keep_state = _drop_mask(len(period.t), 0.005, rng)
         keep_joint = _drop_mask(len(period.t), 0.005, rng)
-        writer.write_run(period, time_offset_s=4.0 * i, keep_state=keep_state,
+        writer.write_run(period, time_offset_s=4.0 * (i % 6), keep_state=keep_state,
                          keep_joint=keep_joint)
     writer.close()
     from ebac_ros.tools.analyze import main
@@ -230,6 +232,7 @@ def test_a_long_bag_with_many_gaps_prints_at_most_40_lines(tmp_path):
     assert len(lines) <= 40, out.getvalue()
     assert len(err.getvalue().splitlines()) <= 2
     assert any('gaps in the controller states' in line and 'times' in line for line in lines)
+    assert lines[0].startswith('bag long: ') and '5 run(s)' in lines[0]
     import json
     full = json.loads((tmp_path / 'report' / 'report.json').read_text())
     assert len(full['problem_list']['long']) > 300

@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog='ebac_analyze', description=__doc__.strip().splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog='The --json object of a bag has the keys ' + ', '.join(JSON_KEYS)
-               + ' (the first 12 are ebac_reproduce --json\'s, for the first step); several '
+               + " (the first 12 are ebac_reproduce --json's, for the first step); several "
                'bags add ' + ', '.join(SEVERAL_KEYS) + '; report.json adds '
                + ', '.join(REPORT_KEYS) + '. stdout: the results; stderr: progress.')
     parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
@@ -166,9 +166,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return 1 if any(a.problems for a in analyses) else 0
 
 
-#: Runs and kinds of problem printed per bag (the rest is in report.json).
-MAX_RUN_LINES = 5
-MAX_PROBLEM_LINES = 8
+#: Lines of runs and of problems printed per bag, a '... more' line included (the rest is in
+#: report.md and report.json): with the first step's table a bag prints at most 40 lines.
+MAX_RUN_LINES = 3
+MAX_PROBLEM_LINES = 5
 
 
 def _text_summary(doc: dict, analyses: list) -> str:
@@ -190,7 +191,8 @@ def _text_summary(doc: dict, analyses: list) -> str:
         lines.append(f'pole check: {pc["checked"]} monitor messages recomputed, max relative '
                      f'difference {"-" if diff is None else format(diff, ".3g")}')
         runs = bag_doc['runs']
-        for run in runs[:MAX_RUN_LINES]:
+        shown = runs if len(runs) <= MAX_RUN_LINES else runs[:MAX_RUN_LINES - 1]
+        for run in shown:
             steps = [s for s in bag_doc['segments'] if s['run'] == run['index']
                      and s['kind'] == 'step']
             rises = ', '.join('-' if s['rise_time_s'] is None else f'{s["rise_time_s"]:.4g}'
@@ -198,13 +200,15 @@ def _text_summary(doc: dict, analyses: list) -> str:
             lines.append(f'run {run["index"]} ({run["reason"]}): {run["samples"]} samples, '
                          f'{run["duration_s"]:.3f} s, {len(steps)} step(s)'
                          + (f', rise (s) {rises}' if steps else ''))
-        if len(runs) > MAX_RUN_LINES:
-            lines.append(f'... {len(runs) - MAX_RUN_LINES} more runs in report.json')
+        if len(shown) < len(runs):
+            lines.append(f'... {len(runs) - len(shown)} more runs in report.json')
         problems = bag_doc['problems']
-        lines += [f'problem: {p}' for p in problems[:MAX_PROBLEM_LINES]]
-        if len(problems) > MAX_PROBLEM_LINES:
-            lines.append(f'... {len(problems) - MAX_PROBLEM_LINES} more kinds of problem in '
-                         'report.json')
+        listed = (problems if len(problems) <= MAX_PROBLEM_LINES
+                  else problems[:MAX_PROBLEM_LINES - 1])
+        lines += [f'problem: {p}' for p in listed]
+        if len(listed) < len(problems):
+            lines.append(f'... {len(problems) - len(listed)} more problem lines in report.md '
+                         'and report.json')
         lines.append('')
     if 'comparison' in doc:
         lines.append(output.comparison_markdown(doc['comparison']))

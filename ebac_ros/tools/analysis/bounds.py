@@ -4,24 +4,9 @@ How much the gaps inside a step segment can change its metrics: the rule and its
 A gap (samples missing: skipped by the loop or lost by the recorder) does not end a step. The
 metrics are computed from the samples there are, with the crossings interpolated linearly
 (:func:`ebac_ros.core.step_metrics`), and each comes with a bound on how far it can be from
-the metric of the whole data:
-
-- **Rise time.** The first crossing of a level in the gapped data lies in the interval between
-  the two samples that straddle it; the first crossing of the whole data lies in the same
-  interval (every sample before it is below the level in both). So the difference is at most
-  the interval's length when it is a gap, and 0 when it is one sample period: the bound is
-  ``g10 + g90``, the gaps at the 10 % and 90 % crossings.
-- **Settling time.** The same holds for the last entry into the band: the bound is the gap
-  at that crossing. Gaps after it are taken not to hide an exit from the band and a return (the
-  samples on both sides are inside it; a gap shorter than ``MAX_GAP_FRACTION`` of the rise
-  time is shorter than any excursion of the step's own dynamics).
-- **Peak and overshoot.** A gap across which the velocity x4 changes sign (in the step's
-  direction) can hide the peak. With the response concave there, the output stays below the
-  two tangents at the gap's samples; their intersection bounds the hidden peak, and the peak
-  time moves by at most the gap's length.
-
-A metric is null when its data is really missing: a gap at its crossing (or hiding its peak)
-longer than ``MAX_GAP_FRACTION`` of the rise time.
+the metric of the whole data (:func:`metric_bounds`, its Notes give the argument). A metric is
+null when its data is really missing: a gap at its crossing (or hiding its peak) longer than
+``MAX_GAP_FRACTION`` of the rise time.
 """
 
 from dataclasses import dataclass
@@ -92,6 +77,21 @@ def metric_bounds(t: np.ndarray, y: np.ndarray, v: Optional[np.ndarray],
     -------
     MetricBounds
         The bounds (all 0 without gaps).
+
+    Notes
+    -----
+    - Rise time: the first crossing of a level in the gapped data lies in the interval between
+      the two samples that straddle it; the first crossing of the whole data lies in the same
+      interval (every sample before it is below the level in both). So the difference is at
+      most the interval's length when it is a gap, 0 when it is one period: ``g10 + g90``.
+    - Settling time: the same holds for the last entry into the band: the gap at that
+      crossing. Gaps after it are taken not to hide an exit from the band and a return (both
+      neighbours are inside it; a gap shorter than ``MAX_GAP_FRACTION`` of the rise time is
+      shorter than any excursion of the step's own dynamics).
+    - Peak and overshoot: a gap across which the velocity x4 changes sign (in the step's
+      direction) can hide the peak. With the response concave there, the output stays below
+      the tangents at the gap's two samples; their intersection bounds the hidden peak, and
+      the peak time moves by at most the gap's extent.
 
     """
     if not gaps or len(t) < 2:

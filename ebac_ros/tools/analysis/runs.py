@@ -1,19 +1,14 @@
 """
 Runs of a bag: a reset or a new joint_sim starts a new one.
 
-A run starts at the bag's first controller state and again
-
-- where the sample stamps go back to the start (at most one period after 0: a lockstep reset
-  or a new joint_sim, whose stamps are sim time from 0), or
-- at a reset of joint_sim that does not move the stamps back (real time: the stamps are the
-  wall clock): joint_sim publishes its ``/joint_sim/config`` again with ``stamp_ns: 0`` right
-  before the run's first sample, so the first controller state logged after that record
-  starts the run. With sim-time stamps the same record only names the reason of the stamps'
-  going back (a late state of the old run can be logged after it).
-
-A stamp that goes back elsewhere is out of order (dropped and counted). A configuration record
-belongs to the run in whose log-time span it was recorded; times are given from the run's
-start (:attr:`RunInfo.origin_ns`: 0 for sim time, the first stamp for wall-clock stamps).
+A run starts at the bag's first controller state, where the sample stamps go back to the start
+(at most one period after 0: a lockstep reset or a new joint_sim, sim time from 0), and at a
+reset that leaves the stamps going on (real time, wall clock): joint_sim publishes its
+``/joint_sim/config`` again with ``stamp_ns: 0`` before the run's first sample, so the first
+controller state logged after that record starts the run (with sim-time stamps the record only
+names the reason: a late state of the old run can be logged after it). A stamp that goes back
+elsewhere is out of order (dropped, counted). A configuration record belongs to the run in
+whose log-time span it was recorded; times are from the run's start (:attr:`RunInfo.origin_ns`).
 """
 
 import bisect
