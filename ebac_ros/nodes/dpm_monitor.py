@@ -271,9 +271,9 @@ class DpmMonitor(TableParameters, Node):
                     return
                 data, info = taken
                 self._last_input_s = time.monotonic()
-                age_s = conv.state_age_s(data)
-                if age_s == age_s:
-                    self._ages.append(age_s)
+                delay_s = conv.state_delay_s(data, self._period_s() or 0.0)
+                if delay_s == delay_s:
+                    self._ages.append(delay_s)
                 sequence = info.get('publication_sequence_number')
                 if isinstance(sequence, int):
                     last = self._last_sequence

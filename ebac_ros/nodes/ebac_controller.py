@@ -292,7 +292,8 @@ class EbacController(TableParameters, Node):
 
         The period is the model record's ``period_s``, else the median period of the last
         cycles (None: not known, the continuous loop is judged). The delay is the p99 state age
-        of the last cycles in whole periods, at least ``guard_delay_s``.
+        plus gap (:func:`conversions.command_delay_s`) of the last cycles in whole periods, at
+        least ``guard_delay_s``.
         """
         recent = list(self._recent)
         period_s = self._model_period_s
@@ -301,7 +302,7 @@ class EbacController(TableParameters, Node):
             period_s = periods[len(periods) // 2] if len(periods) >= 10 else None
         if period_s is None:
             return None, 0
-        ages = sorted(a for a, _ in recent if a == a)
+        ages = sorted(conv.command_delay_s(a, p, period_s) for a, p in recent if a == a)
         p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
         delay_s = max(p99, float(values['guard_delay_s']))
         return period_s, max(0, int(math.floor(delay_s / period_s + 1e-9)))
