@@ -1,16 +1,15 @@
 """
 joint_sim in real time at 1 kHz with the controller and the monitor, for about 3 s.
 
-Counts the samples against wall time and the share of commands that reach joint_sim before its
-next sample: for the composed loop (``ebac_loop``, the launch file's default) and for the nodes
-as separate processes. The thresholds leave room for a loaded machine (override them with
-EBAC_TEST_RT_MIN_RATE_HZ and EBAC_TEST_RT_MIN_SHARE); the separate processes only get a floor:
-on this VM a hand-over between processes makes their share swing (0.50 measured for the code
-before the composed loop existed, on a quiet machine). benchmarks/bench_loop.py measures both
-against their baselines.
+For the composed loop (``ebac_loop``, the launch file's default) and for the nodes as separate
+processes: what must hold on any machine, loaded or not: the joint keeps sim time on wall time
+(samples published + skipped = wall time / period), no command is rejected, the stamps span the
+duration, and the listener got the controller's records. The rate and the share of commands in
+time are printed; they are benchmark figures (benchmarks/bench_loop.py, bench_realtime.py,
+against baselines measured in the same run), not thresholds here: on a loaded machine they move
+with the load (issue 18).
 """
 
-import os
 from pathlib import Path
 import re
 import subprocess
@@ -36,9 +35,6 @@ DURATION_S = 3.0
 #: The composed loop's thread in SCHED_FIFO, as ros2_control runs its loop (root here): on this
 #: VM it took the on-time share from 0.43-0.94 to 0.99 with the monitor and a listener running.
 COMPOSED_PARAMS = ('loop_priority:=50',)
-MIN_RATE_HZ = float(os.environ.get('EBAC_TEST_RT_MIN_RATE_HZ', '800'))
-MIN_SHARE = {'composed': float(os.environ.get('EBAC_TEST_RT_MIN_SHARE', '0.7')),
-             'separate': 0.2}
 
 
 def _cmd(name, *params):
@@ -55,15 +51,17 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
     env = procutil.with_repo_path(ros_env)
     context, node = procutil.driver_node(env, 'rt_listener')
     received = []
+    joint_stamps = []
 
     def on_state(data):
-        received.append((time.time_ns(), conv.cdr_stamp_ns(data)))
+        received.append((time.time_ns(), conv.cdr_stamp_ns(data), conv.state_dropped(data)))
 
     state_sub = node.create_subscription(JointState, '/ebac_controller/state', on_state,
                                          DATA_QOS, raw=True)
     # Also on /joint_states, so that joint_sim waits for this node too.
-    node.create_subscription(JointState, '/joint_states', lambda data: None, DATA_QOS,
-                             raw=True)
+    node.create_subscription(JointState, '/joint_states',
+                             lambda data: joint_stamps.append(conv.cdr_stamp_ns(data)),
+                             DATA_QOS, raw=True)
     executor = make_executor(context)
     executor.add_node(node)
     procs = []
@@ -104,8 +102,9 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
     samples, wall_s, missed, rejected, skipped = (float(g) for g in match.groups())
     rate_hz = samples / wall_s
     share = 1.0 - missed / max(samples - 1.0, 1.0)
-    stamps = np.array(sorted(s for _, s in received), dtype=float) * 1e-9
-    latency_ms = np.array([(r - s) * 1e-6 for r, s in received])
+    stamps = np.array(sorted(joint_stamps), dtype=float) * 1e-9
+    latency_ms = np.array([(r - s) * 1e-6 for r, s, _ in received])
+    dropped = max(d for _, _, d in received)
     print(f'\nreal time 1 kHz: {samples:.0f} samples + {skipped:.0f} skipped in {wall_s:.3f} s '
           f'({rate_hz:.1f} Hz published), commands before the next sample {100 * share:.2f} %,'
           f' observed latency p50 {np.percentile(latency_ms, 50):.3f} ms, '
@@ -114,6 +113,7 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
     # The joint keeps sim time on wall time: samples published + skipped = wall time / period.
     assert abs((samples + skipped) / (wall_s * 1000.0) - 1.0) < 0.01
     assert abs((stamps[-1] - stamps[0]) - DURATION_S) < 0.05 * DURATION_S
-    assert rate_hz >= MIN_RATE_HZ
-    assert share >= MIN_SHARE[loop]
-    assert len(received) >= 0.95 * samples
+    # Every sample the controller had was answered or counted as dropped (a newer one was
+    # there); the listener heard them all.
+    assert len(received) + dropped >= 0.95 * samples
+    assert len(joint_stamps) >= 0.95 * samples

@@ -88,10 +88,19 @@ def test_separate_loop_under_load_answers_the_newest_state(ros_env, tmp_path):
         for hog in hogs:
             procutil.stop_process(hog)
     assert set(codes.values()) == {0}, codes
-    metrics, dropped, unanswered = _check(_read_bag(_bag_of(tmp_path / 'bags')))
+    topics = _read_bag(_bag_of(tmp_path / 'bags'))
+    metrics, dropped, unanswered = _check(topics)
     assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
     # Every joint state between the first and the last answer was answered or counted.
     assert dropped == len(unanswered)
+    # The analysis reports the loop's timing per segment, as the records say it.
+    from ebac_ros.tools.analysis.analyzer import analyze_bag
+    segment = analyze_bag(_bag_of(tmp_path / 'bags')).segments[0]
+    stamps, rec = _records(topics)
+    first = stamps < stamps[0] + int(segment.duration_s * 1e9) + 1
+    ages_ms = rec['state_age_s'][first] * 1e3
+    assert segment.timing['state_age_p99_ms'] == pytest.approx(np.percentile(ages_ms, 99))
+    assert segment.timing['state_age_max_ms'] == pytest.approx(ages_ms.max())
 
 
 def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
@@ -124,3 +133,49 @@ def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
     metrics, dropped, unanswered = _check(_read_bag(_bag_of(tmp_path / 'bags')))
     assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
     assert dropped == len(unanswered)
+
+
+def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tmp_path):
+    """joint_sim's ~/reset mid-run: the next step overshoots no more than the lockstep run's."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_srvs.srv import Trigger
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='realtime', duration_s=str(2 * RUN_S),
+                        record='true', output_dir=str(tmp_path / 'bags'), loop='separate')
+    hogs = start_hogs(env)
+    session = Session(plan, env, tmp_path)
+    context, node = procutil.driver_node(env, 'reset_client')
+    client = node.create_client(Trigger, '/joint_sim/reset')
+    try:
+        assert session.wait_for('joint_sim', 'first sample', 120.0)
+        time.sleep(RUN_S * 0.5)
+        assert client.wait_for_service(timeout_sec=30.0)
+        future = client.call_async(Trigger.Request())
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin_until_future_complete(future, timeout_sec=30.0)
+        executor.shutdown()
+        assert future.result() is not None and future.result().success
+        assert session.procs['joint_sim'].wait(timeout=120.0) == 0
+        time.sleep(1.0)
+        session.killpg(signal.SIGINT)
+        codes = session.wait_exit()
+    finally:
+        session.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for hog in hogs:
+            procutil.stop_process(hog)
+    assert set(codes.values()) == {0}, codes
+    stamps, rec = _records(_read_bag(_bag_of(tmp_path / 'bags')))
+    t_s = (stamps - stamps[0]) * 1e-9
+    settled = np.nonzero((t_s > 0.5) & (rec['y'] > 0.9))[0]
+    restart = np.nonzero((np.arange(len(t_s)) > settled[0]) & (rec['y'] < 0.05))[0]
+    assert restart.size, 'no reset seen in the records'
+    second = (t_s >= t_s[restart[0]]) & (t_s <= t_s[restart[0]] + 2.0)
+    metrics = step_metrics(t_s[second] - t_s[restart[0]], rec['y'][second], 0.0)
+    print(f'\nafter the reset: overshoot {metrics.overshoot_pct:.4f} %, rise '
+          f'{metrics.rise_time_s:.4f} s')
+    assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
+    assert abs(rec['y'][second][-1] - 1.0) < 0.05

@@ -410,7 +410,7 @@ def test_the_markers_topic_is_in_the_bag_because_the_recorder_subscribes(bag):
     ('/effort_controller/commands.data[0].x', 'series', None, 'not a message type'),
     ('/joint_states.name[0]', 'series', None, 'not a number'),
     ('/joint_states.header.stamp[0]', 'series', None, 'not an array'),
-    ('/ebac_controller/state.position[12]', 'series', None, 'has only 9 values'),
+    ('/ebac_controller/state.position[13]', 'series', None, 'has only 13 values'),
     ('/dpm_monitor/dominant.velocity[0]', 'series', None, 'has only 0 values'),
     ('/ebac_controller/state.position[1]', 'series', 'k_v (K_v(e))', "index 1 is 'k_p'"),
     ('/dpm_monitor/poles', 'diagnostics', None, 'not a DiagnosticArray'),

@@ -97,6 +97,43 @@
     </DockSplitter>
    </Container>
   </Tab>
+  <Tab tab_name="Loop timing" containers="1">
+   <Container>
+    <DockSplitter orientation="-" count="2" sizes="0.500000;0.500000">
+     <DockSplitter orientation="|" count="2" sizes="0.500000;0.500000">
+      <DockArea name="Cycle timing (s): state age, execution time, periodicity">
+       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+        <limitY/>
+        <curve name="/ebac_controller/state/state_age_s/position" color="#1f77b4"/>
+        <curve name="/ebac_controller/state/execution_time_s/position" color="#d62728"/>
+        <curve name="/ebac_controller/state/periodicity_s/position" color="#1ac938"/>
+       </plot>
+      </DockArea>
+      <DockArea name="Joint states dropped (a newer one was queued)">
+       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+        <limitY/>
+        <curve name="/ebac_controller/state/dropped_states/position" color="#1f77b4"/>
+       </plot>
+      </DockArea>
+     </DockSplitter>
+     <DockSplitter orientation="|" count="2" sizes="0.500000;0.500000">
+      <DockArea name="Sampled loop: measured delay against the delay margin (samples)">
+       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+        <limitY/>
+        <curve name="/dpm_monitor/dominant/delay_samples/position" color="#1f77b4"/>
+        <curve name="/dpm_monitor/dominant/delay_margin_samples/position" color="#d62728"/>
+       </plot>
+      </DockArea>
+      <DockArea name="Sampled loop: spectral radius |z| max (1 = unstable)">
+       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+        <limitY/>
+        <curve name="/dpm_monitor/dominant/sampled_radius/position" color="#1f77b4"/>
+       </plot>
+      </DockArea>
+     </DockSplitter>
+    </DockSplitter>
+   </Container>
+  </Tab>
   <currentTabIndex index="0"/>
  </tabbed_widget>
  <use_relative_time_offset enabled="1"/>

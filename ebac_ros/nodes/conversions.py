@@ -410,28 +410,6 @@ def state_age_s(data: bytes) -> float:
     return float(struct.unpack_from('<d', data, STATE_AGE_OFFSET)[0])
 
 
-def command_delay_s(age_s: float, periodicity_s: float, period_s: float) -> float:
-    """
-    Return how old the newest state behind the plant's command got in one cycle (s).
-
-    The command of the previous cycle drove the plant until this one's came: for its state's
-    age plus the gap between the cycles. A controller that was descheduled for G periods and
-    then answers a fresh state shows a small age but held its last command G periods: the
-    delay is age + periodicity - period (the state age alone when the periodicity is unknown).
-    """
-    if periodicity_s != periodicity_s:
-        return age_s
-    return age_s + max(periodicity_s - period_s, 0.0)
-
-
-def state_delay_s(data: bytes, period_s: float) -> float:
-    """Return :func:`command_delay_s` of a serialized ``~/state`` record (NaN: another layout)."""
-    if len(data) != STATE_RECORD_BYTES or not data[1] & 1:
-        return math.nan
-    age_s, _, periodicity_s = struct.unpack_from('<3d', data, STATE_AGE_OFFSET)
-    return command_delay_s(float(age_s), float(periodicity_s), period_s)
-
-
 def control_output_to_state_bytes(out: ControlOutput, stamp_ns: int, x3: float,
                                   x4: float, stats: Sequence[float] = NO_STATS) -> bytes:
     """Return :func:`control_output_to_state_msg`'s message serialized."""

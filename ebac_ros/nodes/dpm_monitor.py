@@ -61,14 +61,16 @@ BATCH_LIMIT = 2000
 LOST_WARN_PERIOD_S = 10.0
 #: Longest wall time the first report waits for ``wait_for_readers`` (the queue holds 10 s).
 READERS_TIMEOUT_S = 5.0
+#: The analysis thread's nice value with ``idle_priority`` (the guard's worker runs at 10 too).
+LOW_PRIORITY_NICE = 10
 #: Records whose state age the measured delay is the p99 of (one second at 1 kHz).
 DELAY_WINDOW = 1000
 #: Sample time between two delay-margin searches while the gains stay within MARGIN_RTOL.
 MARGIN_PERIOD_NS = 1_000_000_000
 MARGIN_RTOL = 0.01
-#: psi is rounded to this many digits for the kept matrix exponentials (the poles move by
-#: a6 * 1e-7 in one entry of A at most).
-PSI_DIGITS = 7
+#: psi is rounded to this many digits for the kept matrix exponentials (one entry of A moves
+#: by a6 * 5e-6 at most; the paper's psi stays within 1e-4 of 1, so a run needs a few dozen).
+PSI_DIGITS = 5
 ZOH_CACHE = 4096
 
 _LEVEL_WORDS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
@@ -98,6 +100,11 @@ class DpmMonitor(TableParameters, Node):
                                    '(use_sim_time ignored)')
 
         pin_to(str(self._values['cpus']), self.get_logger())
+        # One analysis of the own model first, at the priority the node started with: its
+        # first use imports scipy.signal (the drive's realization), a second of CPU that a
+        # low-priority thread beside busy processes would take many seconds for, also when a
+        # signal has asked it to stop.
+        analyze_poles(self._own_model, 1.0, 0.0, 0.0)
         if self._values['idle_priority']:
             self._lower_priority()
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)
@@ -145,22 +152,30 @@ class DpmMonitor(TableParameters, Node):
         self._margin_at: Optional[Tuple[int, float, float]] = None   # (stamp, k_p, k_v)
         self._last_sampled: Optional[SampledPoleReport] = None
         self._input_timer = self._make_input_timer()
+        # The batch loop tests a flag, not Context.ok(), which takes a lock each time.
+        self._running = True
+        self.context.on_shutdown(self._on_context_shutdown)
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
+
+    def _on_context_shutdown(self) -> None:
+        self._running = False
 
     def _make_input_timer(self) -> Any:
         return self.create_timer(float(self._values['input_period_s']),
                                  shutdown_safe(self, self._on_input_timer), clock=self._steady)
 
     def _lower_priority(self) -> None:
-        # pid 0 is the calling thread: the DDS threads, created earlier, keep theirs.
-        if not hasattr(os, 'sched_setscheduler') or not hasattr(os, 'SCHED_IDLE'):
-            self.get_logger().info('idle_priority: SCHED_IDLE is not available here')
+        # Linux: setpriority on "process" 0 sets the calling thread's nice value; the DDS
+        # threads, created earlier, keep theirs. Not SCHED_IDLE: beside busy processes an idle
+        # thread gets no CPU at all, so the monitor could neither start nor stop.
+        if not hasattr(os, 'setpriority'):
+            self.get_logger().info('idle_priority: thread priorities are not available here')
             return
         try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, 0, LOW_PRIORITY_NICE)
         except OSError as err:
-            self.get_logger().warning(f'idle_priority: could not enter SCHED_IDLE: {err}')
+            self.get_logger().warning(f'idle_priority: could not lower the priority: {err}')
 
     # -- parameters of this node -----------------------------------------------------------
     def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:
@@ -266,14 +281,16 @@ class DpmMonitor(TableParameters, Node):
         sub = self._controller_state_sub
         with sub.handle:
             for _ in range(BATCH_LIMIT):
+                if not self._running:
+                    return                     # shutting down: what is queued stays there
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
                     return
                 data, info = taken
                 self._last_input_s = time.monotonic()
-                delay_s = conv.state_delay_s(data, self._period_s() or 0.0)
-                if delay_s == delay_s:
-                    self._ages.append(delay_s)
+                age_s = conv.state_age_s(data)
+                if age_s == age_s:
+                    self._ages.append(age_s)
                 sequence = info.get('publication_sequence_number')
                 if isinstance(sequence, int):
                     last = self._last_sequence

@@ -187,6 +187,7 @@ class EbacController(TableParameters, Node):
         self._too_old = 0
         self._ages_ok = True
         self._last_cycle_ns = 0
+        self._last_stamp_ns = 0
         self._window: List[Tuple[float, float, float]] = []   # (age, execution, period) in s
         self._timing: Dict[str, float] = {}
         self._received = 0
@@ -197,7 +198,7 @@ class EbacController(TableParameters, Node):
         self._malformed = 0
         self._fallbacks = 0
         self._stale_commands = 0
-        self._reported = (0, 0, 0)
+        self._reported = (0, 0, 0, 0)
         self._last_problem = ''
         self._last_event_diag_s = -math.inf
 
@@ -292,8 +293,7 @@ class EbacController(TableParameters, Node):
 
         The period is the model record's ``period_s``, else the median period of the last
         cycles (None: not known, the continuous loop is judged). The delay is the p99 state age
-        plus gap (:func:`conversions.command_delay_s`) of the last cycles in whole periods, at
-        least ``guard_delay_s``.
+        of the last cycles in whole periods, at least ``guard_delay_s``.
         """
         recent = list(self._recent)
         period_s = self._model_period_s
@@ -302,7 +302,7 @@ class EbacController(TableParameters, Node):
             period_s = periods[len(periods) // 2] if len(periods) >= 10 else None
         if period_s is None:
             return None, 0
-        ages = sorted(conv.command_delay_s(a, p, period_s) for a, p in recent if a == a)
+        ages = sorted(a for a, _ in recent if a == a)
         p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
         delay_s = max(p99, float(values['guard_delay_s']))
         return period_s, max(0, int(math.floor(delay_s / period_s + 1e-9)))
@@ -397,6 +397,12 @@ class EbacController(TableParameters, Node):
                                    f'malformed joint state, command 0.0: {err}')
             return None
         stamp_ns = sample[0]
+        if self._sim_time:
+            # Simulated time: the period kept is the samples' own (a lockstep joint waits for
+            # its command, so a wall-clock pause is no delay of the loop).
+            last_ns, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
+            period_s = (stamp_ns - last_ns) * 1e-9 if 0 < stamp_ns - last_ns < 10 ** 9 \
+                else math.nan
         now_ns = self.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
         age_s = (now_ns - stamp_ns) * 1e-9
         if abs(age_s) > CLOCK_MISMATCH_S:

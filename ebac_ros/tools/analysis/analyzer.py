@@ -136,6 +136,8 @@ class SegmentResult:
     run: int = 0
     bounds: MetricBounds = field(default_factory=MetricBounds)
     gaps: List[Tuple[float, float]] = field(default_factory=list)
+    #: The loop's timing over the segment (:func:`loop_timing`); empty for a bag without it.
+    timing: Dict[str, float] = field(default_factory=dict)
 
     @property
     def truncated(self) -> bool:
@@ -284,6 +286,29 @@ class BagAnalysis:
         return steps[0].result if steps else None
 
 
+def loop_timing(columns: Dict[str, np.ndarray]) -> Dict[str, float]:
+    """
+    Return a segment's loop timing from the controller's per-cycle statistics, in ms.
+
+    ``state_age_p50_ms``/``_p99_ms``/``_max_ms`` (the age of the state each command answered),
+    ``periodicity_p99_ms``/``_max_ms`` (the period kept) and ``dropped_states`` (joint states
+    the controller dropped for a newer one within the segment); empty when the records carry
+    no statistics (a bag of an older controller).
+    """
+    out: Dict[str, float] = {}
+    for name, key in (('state_age_s', 'state_age'), ('periodicity_s', 'periodicity')):
+        values = columns[name][np.isfinite(columns[name])] * 1e3
+        if values.size:
+            if key == 'state_age':
+                out[f'{key}_p50_ms'] = float(np.percentile(values, 50))
+            out[f'{key}_p99_ms'] = float(np.percentile(values, 99))
+            out[f'{key}_max_ms'] = float(values.max())
+    dropped = columns['dropped_states'][np.isfinite(columns['dropped_states'])]
+    if dropped.size:
+        out['dropped_states'] = float(dropped[-1] - dropped[0])
+    return out
+
+
 def nan_report() -> PoleReport:
     """Return a PoleReport of NaNs (no data to compute it from)."""
     nan = math.nan
@@ -428,7 +453,8 @@ class BagAnalyzer:
         """Decode a chunk's controller states and assign their runs (stream order)."""
         if not items:
             return None
-        stamp, values, ok = decode.named_columns([d for _, _, d in items], decode.STATE_NAMES)
+        stamp, values, ok = decode.named_columns([d for _, _, d in items],
+                                                 decode.STATE_NAMES_WITH_STATS)
         self._undecodable(TOPICS['state'], int((~ok).sum()))
         log_ns = np.array([t for _, t, _ in items], dtype=np.int64)[ok]
         stamp, values = stamp[ok], values[ok]
@@ -498,7 +524,7 @@ class BagAnalyzer:
         self._last_state_ns = int(stamp[-1])
         self._last_run = int(runs[-1])
         self._log_of_last_state = int(log_ns[-1])
-        col = {name: values[:, j] for j, name in enumerate(decode.STATE_NAMES)}
+        col = {name: values[:, j] for j, name in enumerate(decode.STATE_NAMES_WITH_STATS)}
         # seconds from the run's start, from integer ns (wall-clock stamps as float lose 0.2 us)
         t = (stamp - self._origins(runs)) * 1e-9
         if math.isnan(self.out.first_stamp_s):
@@ -508,7 +534,9 @@ class BagAnalyzer:
         col['run'] = runs.astype(float)
         self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]), log_ns)
         columns = {'t': t, 'y': col['y'], 'r': col['r'], 'e': col['e'], 'k_p': col['k_p'],
-                   'k_v': col['k_v'], 'x3': col['x3'], 'x4': col['x4']}
+                   'k_v': col['k_v'], 'x3': col['x3'], 'x4': col['x4'],
+                   'state_age_s': col['state_age_s'], 'periodicity_s': col['periodicity_s'],
+                   'dropped_states': col['dropped_states']}
         self._seg_log = log_ns
         self.segments.add(stamp, columns, self._change_rows(stamp, runs), runs)
         self._classify_gaps()
@@ -688,7 +716,7 @@ class BagAnalyzer:
             controller=ctx.get('controller'),  # type: ignore[arg-type]
             sequence=ctx.get('sequence'),  # type: ignore[arg-type]
             last_log_ns=self._log_of_last_state, missing=missing, run=seg.run,
-            bounds=bounds, gaps=gaps_s))
+            bounds=bounds, gaps=gaps_s, timing=loop_timing(c)))
 
     def _run_origin_ns(self, run: int) -> int:
         runs = self.runs.runs

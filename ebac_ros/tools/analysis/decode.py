@@ -17,6 +17,8 @@ import numpy as np
 JOINT_NAMES = topics.JOINT_NAMES
 #: The controller state record as the analysis reads it: the evaluation, then x3, x4.
 STATE_NAMES = topics.STATE_RECORD_NAMES
+#: Those and the controller's per-cycle statistics (NaN in a bag of an older controller).
+STATE_NAMES_WITH_STATS = STATE_NAMES + topics.STATE_STATS_NAMES
 #: The controller state before x3/x4 were added (old bags).
 STATE_NAMES_7 = topics.STATE_NAMES
 DOMINANT_NAMES = topics.DOMINANT_NAMES

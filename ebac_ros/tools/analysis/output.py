@@ -83,6 +83,7 @@ def segment_dict(seg: SegmentResult) -> Dict[str, Any]:
         'peak_time_bound_s': seg.bounds.peak_time_s,
         'peak_value_bound': seg.bounds.peak_value,
         'overshoot_bound_pct': seg.bounds.overshoot_pct,
+        'loop_timing': dict(seg.timing),
     }
     return _plain(out)
 

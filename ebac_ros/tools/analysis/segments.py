@@ -22,7 +22,8 @@ import numpy as np
 #: The reference change that counts as a step (find_steps' default).
 MIN_CHANGE = 1e-9
 #: Columns kept per segment sample.
-COLUMNS = ('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3', 'x4')
+COLUMNS = ('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3', 'x4', 'state_age_s', 'periodicity_s',
+           'dropped_states')
 #: A stamp difference above this many periods is a gap (samples missing).
 GAP_PERIODS = 1.5
 

@@ -1,0 +1,86 @@
+"""
+A lockstep plant of the tests' own whose sensor path is D samples late (a delaying relay).
+
+At sample k it publishes ``/clock`` = k T and, as ``/joint_states``, the state of sample k - D
+with that sample's stamp, then waits for the command answering it and steps the joint with it:
+z[k+1] = Phi z[k] + Gamma v(z[k - D]), the loop with a D-sample delay, exactly the core's
+``simulate_sampled(command_delay_samples=D)``. The first D samples get v = 0. The controller
+(under use_sim_time) measures the delay as the state age, as a real relay would show it.
+
+Usage: ``python delayed_plant.py PRESET DURATION_S DELAY_SAMPLES [--wait-subscribers N]``.
+"""
+
+import argparse
+import collections
+import sys
+import time
+
+from ebac_ros.core import JointSimulator
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.preset import build_model, load_preset
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+PERIOD_NS = 1_000_000
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument('preset')
+    parser.add_argument('duration_s', type=float)
+    parser.add_argument('delay_samples', type=int)
+    parser.add_argument('--wait-subscribers', type=int, default=1)
+    args = parser.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
+    rclpy.init()
+    node = rclpy.create_node('delayed_plant')
+    values = load_preset(args.preset)['joint_sim']
+    sim = JointSimulator(build_model(values), PERIOD_NS * 1e-9, int(values['substeps']),
+                         values['initial_state'])
+    commands = []
+    qos = QoSProfile(depth=1000)
+    state_pub = node.create_publisher(JointState, '/joint_states', qos)
+    clock_pub = node.create_publisher(Clock, '/clock', qos)
+    node.create_subscription(Float64MultiArray, '/effort_controller/commands',
+                             lambda msg: commands.append(float(msg.data[0])), qos)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    past = collections.deque()
+    try:
+        while state_pub.get_subscription_count() < args.wait_subscribers:
+            executor.spin_once(timeout_sec=0.02)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        steps = int(round(args.duration_s * 1e9 / PERIOD_NS))
+        for k in range(steps + 1):
+            stamp_ns = k * PERIOD_NS
+            past.append((stamp_ns, sim.x.copy(), sim.drive_output(0.0)))
+            clock_pub.publish(Clock(clock=conv.ns_to_stamp(stamp_ns)))
+            v = 0.0
+            if k >= args.delay_samples:
+                seen_ns, x, tau = past.popleft()
+                answered = len(commands)
+                state_pub.publish(conv.arrays_to_joint_state(seen_ns, x, tau))
+                deadline = time.monotonic() + 10.0
+                while len(commands) == answered and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.01)
+                if len(commands) == answered:
+                    raise RuntimeError(f'no command for the state of {seen_ns} ns')
+                v = commands[-1]
+            if k < steps:
+                sim.step(v)
+        for _ in range(50):
+            executor.spin_once(timeout_sec=0.01)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

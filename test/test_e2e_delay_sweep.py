@@ -1,0 +1,112 @@
+"""
+The delay sweep on the nodes: the monitor's delay margin against where the loop goes unstable.
+
+A plant of the tests' own (``delayed_plant.py``) runs the paper preset in lockstep with its
+sensor path D samples late, so the loop is z[k+1] = Phi z[k] + Gamma v(z[k - D]) exactly; the
+controller (ebac_controller) and the monitor (dpm_monitor) are the package's, the recorder
+records. Checked from the bag, for D below and above the margin: the trajectory equals the
+core's ``simulate_sampled(command_delay_samples=D)``; the monitor measures D from the records'
+state age; its delay margin at the run's end is within one sample of the smallest D whose
+simulated step does not settle; and where the loop diverges, the monitor said so (the measured
+delay at or over its margin, and an ERROR on /diagnostics) before the divergence.
+"""
+
+from pathlib import Path
+import sys
+import time
+
+from ebac_ros.core import simulate_sampled
+from ebac_ros.nodes import conversions as conv
+from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
+import numpy as np
+import procutil
+import pytest
+from test_e2e_session import _bag_of, _read_bag
+
+pytestmark = pytest.mark.e2e
+
+REPO = Path(__file__).resolve().parent.parent
+PRESET = REPO / 'config' / 'paper.yaml'
+PLANT = Path(__file__).resolve().parent / 'delayed_plant.py'
+RUN_S = 2.0
+T_S = 1e-3
+#: The smallest delay whose paper step does not settle (test_core_sampled: the sweep of the
+#: core's simulation), and the monitor's margin must be within one sample of it.
+ONSET = 23
+
+
+def _core_run(delay):
+    values = load_preset('paper')
+    return simulate_sampled(build_model(values['joint_sim']),
+                            build_controller(values['ebac_controller']), RUN_S, T_S,
+                            build_profile(values['ebac_controller']),
+                            values['joint_sim']['substeps'], command_delay_samples=delay)
+
+
+def _run(env, tmp_path, delay):
+    out = tmp_path / f'd{delay}'
+    node = [sys.executable, '-m']
+    procs = []
+    try:
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', PRESET,
+            # States this old would get the safe command (max_state_age_s 0.02): the sweep
+            # asks what the loop does when they are answered.
+            '-p', 'use_sim_time:=true', '-p', 'max_state_age_s:=1.0'], env))
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', PRESET], env))
+        procs.append(procutil.start_process(node + [
+            'ebac_ros.nodes.mcap_recorder', '--ros-args', '-p', f'output_dir:={out}'], env))
+        plant = procutil.start_process(
+            [sys.executable, str(PLANT), str(PRESET), str(RUN_S), str(delay),
+             '--wait-subscribers', '2'], env)
+        procs.append(plant)
+        assert plant.wait(timeout=240.0) == 0
+        time.sleep(3.0)          # the monitor and the recorder take their queues
+    finally:
+        for proc in reversed(procs):
+            procutil.stop_process(proc)
+    return _read_bag(_bag_of(out))
+
+
+def _dominant(topics):
+    names = list(topics['/dpm_monitor/dominant'][0][1].name)
+    stamps = np.array([conv.stamp_to_ns(m.header.stamp) for _, m in
+                       topics['/dpm_monitor/dominant']]) * 1e-9
+    values = np.array([list(m.position) for _, m in topics['/dpm_monitor/dominant']])
+    return stamps, {name: values[:, i] for i, name in enumerate(names)}
+
+
+@pytest.mark.parametrize('delay', [0, 21, 26])
+def test_the_monitor_predicts_where_the_delayed_loop_goes_unstable(ros_env, tmp_path, delay):
+    env = procutil.with_repo_path(ros_env)
+    topics = _run(env, tmp_path, delay)
+    records = topics['/ebac_controller/state']
+    stamps = np.array([conv.stamp_to_ns(m.header.stamp) for _, m in records])
+    y = np.array([m.position[list(m.name).index('y')] for _, m in records])
+    core = _core_run(delay)
+    index = np.rint(stamps * 1e-9 / T_S).astype(int)
+    np.testing.assert_allclose(y, core.y[index], rtol=0, atol=1e-9)
+    when, dominant = _dominant(topics)
+    measured = dominant['delay_samples'][when > 0.1]
+    margin = dominant['delay_margin_samples']
+    print(f'\nD = {delay}: measured {sorted(set(measured.astype(int)))}, margin at the end '
+          f'{margin[-1]:g}, first/last |y - r| {abs(y[0] - 1):.3g}/{abs(y[-1] - 1):.3g}')
+    # The delay the monitor measured is the relay's (the clock may reach the controller just
+    # after the state, one sample short).
+    assert set(measured.astype(int)) <= {delay - 1, delay} if delay else {0}
+    diverges = delay >= ONSET
+    if not diverges:
+        # Settled: the margin at the rest point is the onset, within one sample.
+        assert abs(margin[-1] - ONSET) <= 1
+        assert abs(y[-1] - 1.0) < 0.05
+        return
+    swing = np.nonzero(np.abs(y - 1.0) > 0.5)[0]
+    swing = swing[stamps[swing] * 1e-9 > 0.3]
+    assert swing.size, 'the delayed loop was expected to diverge'
+    diverged_s = stamps[swing[0]] * 1e-9
+    said = when[(dominant['delay_samples'] >= margin) & np.isfinite(margin)]
+    assert said.size and said[0] < diverged_s, (said[:3], diverged_s)
+    errors = [conv.stamp_to_ns(m.header.stamp) * 1e-9 for _, m in topics['/diagnostics']
+              for s in m.status if s.name.startswith('dpm_monitor') and s.level in (2, b'\x02')]
+    assert errors and errors[0] < diverged_s, (errors[:3], diverged_s)
