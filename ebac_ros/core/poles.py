@@ -128,8 +128,8 @@ def _sorted(poles: ComplexArray) -> ComplexArray:
     return np.asarray(sorted(poles, key=lambda p: (-round(p.real, 9), -p.imag)), dtype=complex)
 
 
-def _remove_nearest(poles: ComplexArray, hidden: ComplexArray) -> ComplexArray:
-    # For each hidden mode in turn, drop the nearest pole not dropped yet (the first of equals).
+def remove_nearest(poles: ComplexArray, hidden: ComplexArray) -> ComplexArray:
+    """Drop, for each hidden mode in turn, the nearest pole not dropped yet (first of equals)."""
     keep = np.ones(len(poles), dtype=bool)
     for h in hidden:
         distance = np.abs(poles - h)
@@ -210,7 +210,7 @@ def analyze_poles(model: LoopModel, k_p: float, k_v: float, x3: float,
     else:
         a_cl = model.closed_loop_matrix(k_p, k_v, psi_value)
         eigvals, eigvecs = np.linalg.eig(a_cl)
-        poles = _sorted(_remove_nearest(eigvals.astype(complex), hidden))
+        poles = _sorted(remove_nearest(eigvals.astype(complex), hidden))
         b_v = model.augmented()[1]
         # Modal form: y/r(jw) = sum_i (c v_i)(w_i b) / (jw - lambda_i), one solve for all w.
         residues = (k_p * eigvecs[2, :]) * np.linalg.solve(eigvecs, b_v)

@@ -21,6 +21,7 @@ from typing import List, Optional, Tuple
 from ebac_ros.core.errors import EbacValueError, require_positive
 from ebac_ros.core.loop import LoopModel
 from ebac_ros.core.plant import psi as psi_of
+from ebac_ros.core.poles import remove_nearest
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 import scipy.linalg
@@ -158,18 +159,8 @@ def _sorted_z(poles: ComplexArray) -> ComplexArray:
     return np.asarray(sorted(poles, key=lambda p: (-round(abs(p), 12), -p.imag)), dtype=complex)
 
 
-def _remove_nearest(poles: ComplexArray, hidden: ComplexArray) -> ComplexArray:
-    # As poles.py: for each hidden mode in turn, drop the nearest pole not dropped yet.
-    keep = np.ones(len(poles), dtype=bool)
-    for h in hidden:
-        distance = np.abs(poles - h)
-        distance[~keep] = np.inf
-        keep[int(np.argmin(distance))] = False
-    return np.asarray(poles[keep], dtype=complex)
-
-
 def _radius(matrix: FloatArray, hidden_z: ComplexArray) -> Tuple[float, ComplexArray]:
-    poles = _remove_nearest(np.linalg.eigvals(matrix).astype(complex), hidden_z)
+    poles = remove_nearest(np.linalg.eigvals(matrix).astype(complex), hidden_z)
     return (float(np.max(np.abs(poles))) if len(poles) else 0.0), poles
 
 
@@ -252,7 +243,7 @@ def delay_margin(phi: FloatArray, gamma: FloatArray, k_p: float, k_v: float,
     """
     cap = require_delay('margin_cap_samples', cap)
     all_closed = np.linalg.eigvals(delayed_closed_loop(phi, gamma, k_p, k_v, 0)).astype(complex)
-    kept = _remove_nearest(all_closed, hidden_z)
+    kept = remove_nearest(all_closed, hidden_z)
     if len(kept) and float(np.max(np.abs(kept))) >= 1.0:
         return 0.0
     n = phi.shape[0]
