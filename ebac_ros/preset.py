@@ -181,7 +181,7 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
         'input_timeout_s': ParamSpec(0.5, 'Wall time without a controller record after which '
                                      'the level is STALE: the poles describe a loop that is '
                                      'not heard from (s)', 0.01, 60.0),
-        'idle_priority': ParamSpec(True, 'Run the analysis thread at low priority (nice 10): '
+        'idle_priority': ParamSpec(True, 'Run the analysis thread at low priority (nice 19): '
                                    'it yields to the control loop and still gets a share '
                                    'beside busy processes', read_only=True),
         'input_period_s': ParamSpec(0.005, 'Wall time between two takes of the queued '

@@ -50,7 +50,11 @@ def main():
     executor.add_node(node)
     past = collections.deque()
     try:
-        while state_pub.get_subscription_count() < args.wait_subscribers:
+        # The controller and the recorder on the states, the monitor and the recorder on the
+        # controller's records, the recorder on the monitor's reports (as joint_sim's gate).
+        while (state_pub.get_subscription_count() < args.wait_subscribers
+               or node.count_subscribers('/ebac_controller/state') < 2
+               or node.count_subscribers('/dpm_monitor/dominant') < 1):
             executor.spin_once(timeout_sec=0.02)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:

@@ -61,8 +61,9 @@ BATCH_LIMIT = 2000
 LOST_WARN_PERIOD_S = 10.0
 #: Longest wall time the first report waits for ``wait_for_readers`` (the queue holds 10 s).
 READERS_TIMEOUT_S = 5.0
-#: The analysis thread's nice value with ``idle_priority`` (the guard's worker runs at 10 too).
-LOW_PRIORITY_NICE = 10
+#: The analysis thread's nice value with ``idle_priority``: the lowest, a fifth of SCHED_IDLE's
+#: share of a busy CPU at most, but never none.
+LOW_PRIORITY_NICE = 19
 #: Records whose state age the measured delay is the p99 of (one second at 1 kHz).
 DELAY_WINDOW = 1000
 #: Sample time between two delay-margin searches while the gains stay within MARGIN_RTOL.
@@ -100,13 +101,11 @@ class DpmMonitor(TableParameters, Node):
                                    '(use_sim_time ignored)')
 
         pin_to(str(self._values['cpus']), self.get_logger())
-        # One analysis of the own model first, at the priority the node started with: its
-        # first use imports scipy.signal (the drive's realization), a second of CPU that a
+        # One analysis of the own model now, at the priority the node started with: its first
+        # use imports scipy.signal (the drive's realization), a second of CPU that a
         # low-priority thread beside busy processes would take many seconds for, also when a
         # signal has asked it to stop.
         analyze_poles(self._own_model, 1.0, 0.0, 0.0)
-        if self._values['idle_priority']:
-            self._lower_priority()
         self._poles_pub = self.create_publisher(JointState, '~/poles', DATA_QOS)
         self._sampled_pub = self.create_publisher(JointState, '~/sampled_poles', DATA_QOS)
         self._dominant_pub = self.create_publisher(JointState, '~/dominant', DATA_QOS)
@@ -157,6 +156,9 @@ class DpmMonitor(TableParameters, Node):
         self.context.on_shutdown(self._on_context_shutdown)
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
+        # Last: everything above (publishers, subscriptions, discovery) at the start priority.
+        if self._values['idle_priority']:
+            self._lower_priority()
 
     def _on_context_shutdown(self) -> None:
         self._running = False
@@ -168,7 +170,7 @@ class DpmMonitor(TableParameters, Node):
     def _lower_priority(self) -> None:
         # Linux: setpriority on "process" 0 sets the calling thread's nice value; the DDS
         # threads, created earlier, keep theirs. Not SCHED_IDLE: beside busy processes an idle
-        # thread gets no CPU at all, so the monitor could neither start nor stop.
+        # thread gets next to no CPU, so the monitor could neither start nor stop.
         if not hasattr(os, 'setpriority'):
             self.get_logger().info('idle_priority: thread priorities are not available here')
             return
