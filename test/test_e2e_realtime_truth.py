@@ -136,7 +136,12 @@ def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
 
 
 def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tmp_path):
-    """joint_sim's ~/reset mid-run: the next step overshoots no more than the lockstep run's."""
+    """
+    joint_sim's ~/reset mid-run: the next step overshoots no more than the lockstep run's.
+
+    It once overshot 604 % here: the controller judged joint_sim's republished model record on
+    its loop thread (the sampled guard, 90 ms) while the joint held its last command open loop.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import Trigger
@@ -148,7 +153,7 @@ def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tm
     context, node = procutil.driver_node(env, 'reset_client')
     client = node.create_client(Trigger, '/joint_sim/reset')
     try:
-        assert session.wait_for('joint_sim', 'first sample', 120.0)
+        assert session.wait_for(session.loop, 'first sample', 120.0)
         time.sleep(RUN_S * 0.5)
         assert client.wait_for_service(timeout_sec=30.0)
         future = client.call_async(Trigger.Request())
@@ -157,7 +162,7 @@ def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tm
         executor.spin_until_future_complete(future, timeout_sec=30.0)
         executor.shutdown()
         assert future.result() is not None and future.result().success
-        assert session.procs['joint_sim'].wait(timeout=120.0) == 0
+        assert session.procs[session.loop].wait(timeout=120.0) == 0
         time.sleep(1.0)
         session.killpg(signal.SIGINT)
         codes = session.wait_exit()

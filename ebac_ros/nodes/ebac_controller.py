@@ -165,6 +165,7 @@ class EbacController(TableParameters, Node):
         self._announced = self._config
         self._model: Optional[LoopModel] = None
         self._model_period_s: Optional[float] = None
+        self._model_record: Dict[str, Any] = {}
         # The last cycles' state ages and periods: the delay and period the guard judges at.
         self._recent: Deque[Tuple[float, float]] = collections.deque(maxlen=GUARD_WINDOW)
         self._model_topic = config_topic(full_node_name(self.get_namespace(),
@@ -325,11 +326,18 @@ class EbacController(TableParameters, Node):
         if self._model is not None and record.stamp_ns == 0:
             # The model node was reset (joint_sim's ~/reset): the run starts again.
             self._run_reference.reset()
+        if self._model is not None and record.parameters == self._model_record:
+            # The same model again (a reset, a parameter set of the model node): judged already.
+            # The sampled judgement takes a matrix exponential per grid point, tens of ms that
+            # would hold the loop thread (a 90 ms hold after a reset, open loop, was measured).
+            return
         self._model = model
+        self._model_record = record.parameters
         period_s = record.parameters.get('period_s')
         self._model_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
-        # Once, on the loop's executor thread: judged here (2.5 ms), not by the worker (its start).
+        # Once per model, on the executor thread (before the run: joint_sim publishes its model
+        # when it starts), not by the worker (its start).
         finding = guard_finding(model, self._values, *self._guard_delay(self._values)) \
             if self._values['stability_guard'] else None
         if finding is not None:
