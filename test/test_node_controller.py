@@ -298,7 +298,7 @@ def test_a_state_older_than_max_state_age_gets_the_safe_command_and_no_answer(co
         h.spin_for(0.2)
         stamps = [conv.stamp_to_ns(s.header.stamp) for s in h.states]
         assert fresh in stamps and old not in stamps
-        assert h.controller._too_old == 1
+        assert h.controller._too_old == 1 and h.controller._dropped == 1
         record = h.wait_state(fresh)
         assert record.v == float(evaluate(PAPER, 1.0, 0.004, 0.1).v)
     finally:

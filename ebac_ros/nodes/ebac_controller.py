@@ -422,6 +422,7 @@ class EbacController(TableParameters, Node):
             age_s = math.nan
         elif age_s > float(self._values['max_state_age_s']):
             self._too_old += 1
+            self._dropped += 1            # not answered either: dropped_states counts both
             self._publish_safe()
             self._event_diagnostic(
                 DiagnosticStatus.WARN, f'joint state {age_s * 1e3:.1f} ms old (max_state_age_s '

@@ -27,8 +27,9 @@ STATE_RECORD_NAMES = STATE_NAMES + ('x3', 'x4')
 #: The loop's own timing, per cycle, after the evaluation in the controller's ``~/state``
 #: (ros2_control's controller statistics): the age of the joint state the command answers
 #: (node clock - its stamp), the evaluation's execution time, the period actually kept
-#: (periodicity: wall time since the previous cycle) and the joint states dropped so far
-#: because a newer one was there (read-update-write answers the newest only).
+#: (periodicity: wall time since the previous cycle) and the joint states not answered so far:
+#: a newer one was there (read-update-write answers the newest only), or it was older than
+#: max_state_age_s (those are also counted apart on /diagnostics as too_old_states).
 STATE_STATS_NAMES = ('state_age_s', 'execution_time_s', 'periodicity_s', 'dropped_states')
 #: Every name of the controller's ``~/state`` record, in order.
 STATE_FULL_NAMES = STATE_RECORD_NAMES + STATE_STATS_NAMES
