@@ -43,24 +43,26 @@ def _core_run(delay):
                             values['joint_sim']['substeps'], command_delay_samples=delay)
 
 
-def _run(env, tmp_path, delay):
+def _run(env, tmp_path, delay, host=None):
+    """Run the sweep's nodes; ``host(role)`` gives a command prefix (a namespace) per role."""
     out = tmp_path / f'd{delay}'
+    host = host or (lambda role: [])
     node = [sys.executable, '-m']
     procs = []
     try:
-        procs.append(procutil.start_process(node + [
+        procs.append(procutil.start_process(host('controller') + node + [
             'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', PRESET,
             # States this old would get the safe command (max_state_age_s 0.02): the sweep
             # asks what the loop does when they are answered.
             '-p', 'use_sim_time:=true', '-p', 'max_state_age_s:=1.0'], env))
-        procs.append(procutil.start_process(node + [
+        procs.append(procutil.start_process(host('monitor') + node + [
             'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', PRESET,
             '-p', 'wait_for_readers:=1'], env))
-        procs.append(procutil.start_process(node + [
+        procs.append(procutil.start_process(host('recorder') + node + [
             'ebac_ros.nodes.mcap_recorder', '--ros-args', '-p', f'output_dir:={out}'], env))
         plant = procutil.start_process(
-            [sys.executable, str(PLANT), str(PRESET), str(RUN_S), str(delay),
-             '--wait-subscribers', '2'], env)
+            host('plant') + [sys.executable, str(PLANT), str(PRESET), str(RUN_S), str(delay),
+                             '--wait-subscribers', '2'], env)
         procs.append(plant)
         assert plant.wait(timeout=240.0) == 0
         time.sleep(3.0)          # the monitor and the recorder take their queues
@@ -81,7 +83,11 @@ def _dominant(topics):
 @pytest.mark.parametrize('delay', [0, 21, 26])
 def test_the_monitor_predicts_where_the_delayed_loop_goes_unstable(ros_env, tmp_path, delay):
     env = procutil.with_repo_path(ros_env)
-    topics = _run(env, tmp_path, delay)
+    check_prediction(_run(env, tmp_path, delay), delay)
+
+
+def check_prediction(topics, delay):
+    """Check a sweep run's bag: exact trajectory, measured delay, margin, ERROR in time."""
     records = topics['/ebac_controller/state']
     stamps = np.array([conv.stamp_to_ns(m.header.stamp) for _, m in records])
     y = np.array([m.position[list(m.name).index('y')] for _, m in records])
