@@ -178,6 +178,10 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                      'analysed', read_only=True),
         'warn_margin_rad_s': ParamSpec(1.0, 'WARN when the stability margin is below this',
                                        0.0, 1e6),
+        'step_margin_duration_s': ParamSpec(20.0, 'Simulated time of each run of the step '
+                                            'delay margin search: the smallest command delay '
+                                            "with which the controller's step does not settle "
+                                            '(0 = no search)', 0.0, 600.0),
         'input_timeout_s': ParamSpec(0.5, 'Wall time without a controller record after which '
                                      'the level is STALE: the poles describe a loop that is '
                                      'not heard from (s)', 0.01, 60.0),

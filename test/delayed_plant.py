@@ -5,25 +5,34 @@ At sample k it publishes ``/clock`` = k T and, as ``/joint_states``, the state o
 with that sample's stamp, then waits for the command answering it and steps the joint with it:
 z[k+1] = Phi z[k] + Gamma v(z[k - D]), the loop with a D-sample delay, exactly the core's
 ``simulate_sampled(command_delay_samples=D)``. The first D samples get v = 0. The controller
-(under use_sim_time) measures the delay as the state age, as a real relay would show it.
+(under use_sim_time) measures the delay as the state age, as a real relay would show it. Its
+model goes out as joint_sim's latched ``/joint_sim/config`` record would (the preset's
+joint_sim values and the period), so the guard and the monitor judge the plant that runs.
 
-Usage: ``python delayed_plant.py PRESET DURATION_S DELAY_SAMPLES [--wait-subscribers N]``.
+Usage: ``python delayed_plant.py PRESET DURATION_S DELAY_SAMPLES [--wait-subscribers N]
+[--wait-step-margin]``; the last waits (before the first sample) until the monitor's
+/diagnostics carry a step delay margin, so that its reports from the first sample on have it.
 """
 
 import argparse
 import collections
+import math
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
+
 from ebac_ros.core import JointSimulator
 from ebac_ros.nodes import conversions as conv
+from ebac_ros.nodes.qos import CONFIG_QOS
 from ebac_ros.preset import build_model, load_preset
+from ebac_ros.wire.config import config_body, config_tail
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 PERIOD_NS = 1_000_000
 
@@ -34,6 +43,7 @@ def main():
     parser.add_argument('duration_s', type=float)
     parser.add_argument('delay_samples', type=int)
     parser.add_argument('--wait-subscribers', type=int, default=1)
+    parser.add_argument('--wait-step-margin', action='store_true')
     args = parser.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
     rclpy.init()
     node = rclpy.create_node('delayed_plant')
@@ -42,10 +52,21 @@ def main():
                          values['initial_state'])
     commands = []
     qos = QoSProfile(depth=1000)
+    config_pub = node.create_publisher(String, '/joint_sim/config', CONFIG_QOS)
+    config_pub.publish(String(data=config_body('/joint_sim', dict(
+        values, period_s=PERIOD_NS * 1e-9)) + config_tail(0, None)))
     state_pub = node.create_publisher(JointState, '/joint_states', qos)
     clock_pub = node.create_publisher(Clock, '/clock', qos)
     node.create_subscription(Float64MultiArray, '/effort_controller/commands',
                              lambda msg: commands.append(float(msg.data[0])), qos)
+    step_margins = []
+
+    def on_diagnostics(msg):
+        step_margins.extend(float(kv.value) for status in msg.status
+                            if status.name.startswith('dpm_monitor') for kv in status.values
+                            if kv.key == 'step_margin_samples')
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, qos)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     past = collections.deque()
@@ -56,6 +77,10 @@ def main():
                or node.count_subscribers('/ebac_controller/state') < 2
                or node.count_subscribers('/dpm_monitor/dominant') < 1):
             executor.spin_once(timeout_sec=0.02)
+        end = time.monotonic() + 300.0
+        while (args.wait_step_margin and time.monotonic() < end
+               and not any(math.isfinite(m) for m in step_margins)):
+            executor.spin_once(timeout_sec=0.1)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)

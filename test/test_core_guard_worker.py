@@ -76,7 +76,7 @@ def test_a_dead_worker_leaves_the_guard_judging_in_process():
         found = worker.judge(MODEL, UNSAFE, 1.0, 1.0)
         assert found == find_unstable_point(MODEL, UNSAFE, 1.0, 1.0)
         assert worker.judge(MODEL, SAFE, 1.0, 1.0) is None and worker.pid is None
-        assert len(lines) == 1 and 'judging in-process from now on' in lines[0], lines
+        assert len(lines) == 1 and 'computing in-process from now on' in lines[0], lines
     finally:
         worker.close()
 

@@ -15,6 +15,7 @@ from ebac_ros.core.errors import EbacValueError
 from ebac_ros.core.guard import find_unstable_point
 from ebac_ros.core.sampled import (_scan_margin, analyze_sampled, delay_margin,
                                    delayed_closed_loop, frozen_zoh, sampled_spectral_radii)
+from ebac_ros.core.step_margin import settles, step_delay_margin
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
 import numpy as np
 import pytest
@@ -223,6 +224,9 @@ def test_paper_step_goes_unstable_at_the_predicted_delay_margin(presets):
     onset = next(d for d in range(15, 40) if unstable(d))
     assert onset == 23
     assert abs(onset - predicted) <= 1
+    # The step margin (the monitor's search) finds the onset of this linear scan.
+    assert step_delay_margin(model, params, profile, T_S, values['substeps'], 10.0,
+                             1000) == onset
 
 
 def _linearized_margin(model, params, run):
@@ -269,6 +273,20 @@ def test_physical_delay_margins_frozen_linearized_and_simulated(presets):
     onset = _first_unstable(step_unstable, 200, 244)
     assert onset == 222
     assert onset < frozen < tangent
+    # Where the frozen margins miss, the step margin (the monitor's search) is the onset.
+    assert step_delay_margin(model, params, profile, T_S, sub, 20.0, 1000) == onset
+
+
+def test_settles_tells_a_decaying_swing_from_a_sustained_or_growing_one():
+    t = np.arange(5000) * 1e-3
+    decaying = 1.0 - np.exp(-3.0 * t) * np.cos(20.0 * t)
+    sustained = 1.0 + 0.2 * np.sin(20.0 * t)
+    growing = 1.0 + 1e-3 * np.exp(0.5 * t) * np.sin(20.0 * t)
+    assert settles(decaying, 1.0) and settles(np.ones(5000), 1.0)
+    assert not settles(sustained, 1.0) and not settles(growing, 1.0)
+    assert _unstable(decaying, 1.0, 0.5) != settles(decaying, 1.0)
+    assert not settles(np.r_[decaying[:-1], np.nan], 1.0)
+    assert not settles(decaying * 11.0, 1.0)
 
 
 # -- the guard on the sampled loop ---------------------------------------------------------------

@@ -16,6 +16,7 @@ import sys
 import time
 
 from ebac_ros.core import simulate_sampled
+from ebac_ros.core.step_margin import settles
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
 import numpy as np
@@ -43,7 +44,7 @@ def _core_run(delay):
                             values['joint_sim']['substeps'], command_delay_samples=delay)
 
 
-def _run(env, tmp_path, delay, host=None):
+def _run(env, tmp_path, delay, host=None, preset=PRESET, run_s=RUN_S, plant_args=()):
     """Run the sweep's nodes; ``host(role)`` gives a command prefix (a namespace) per role."""
     out = tmp_path / f'd{delay}'
     host = host or (lambda role: [])
@@ -51,18 +52,18 @@ def _run(env, tmp_path, delay, host=None):
     procs = []
     try:
         procs.append(procutil.start_process(host('controller') + node + [
-            'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', PRESET,
+            'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', preset,
             # States this old would get the safe command (max_state_age_s 0.02): the sweep
             # asks what the loop does when they are answered.
             '-p', 'use_sim_time:=true', '-p', 'max_state_age_s:=1.0'], env))
         procs.append(procutil.start_process(host('monitor') + node + [
-            'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', PRESET,
+            'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', preset,
             '-p', 'wait_for_readers:=1'], env))
         procs.append(procutil.start_process(host('recorder') + node + [
             'ebac_ros.nodes.mcap_recorder', '--ros-args', '-p', f'output_dir:={out}'], env))
         plant = procutil.start_process(
-            host('plant') + [sys.executable, str(PLANT), str(PRESET), str(RUN_S), str(delay),
-                             '--wait-subscribers', '2'], env)
+            host('plant') + [sys.executable, str(PLANT), str(preset), str(run_s), str(delay),
+                             '--wait-subscribers', '2', *plant_args], env)
         procs.append(plant)
         assert plant.wait(timeout=240.0) == 0
         time.sleep(3.0)          # the monitor and the recorder take their queues
@@ -120,3 +121,48 @@ def check_prediction(topics, delay):
     errors = [m for _, m in topics['/diagnostics'] for s in m.status
               if s.name.startswith('dpm_monitor') and s.level in (2, b'\x02')]
     assert errors
+
+
+PHYSICAL = REPO / 'config' / 'physical.yaml'
+#: The physical step is slow to settle near its onset (12 s at one sample below it).
+PHYSICAL_RUN_S = 20.0
+
+
+@pytest.mark.parametrize('delay', [221, 222])
+def test_the_monitor_predicts_where_the_physical_step_stops_settling(ros_env, tmp_path, delay):
+    """
+    The physical preset, where the frozen margins miss: the step's margin is the onset.
+
+    Its frozen margin at the rest point is 244 samples and its linearization's 342, while the
+    step stops settling at 222 (test_core_sampled): the swing leaves the rest point's basin. The
+    monitor's step margin (a search on the simulated step) predicts it: the run one sample below
+    settles, the run at the margin does not, and there the monitor says ERROR before the swing's
+    first peak.
+    """
+    env = procutil.with_repo_path(ros_env)
+    topics = _run(env, tmp_path, delay, preset=PHYSICAL, run_s=PHYSICAL_RUN_S,
+                  plant_args=['--wait-step-margin'])
+    records = topics['/ebac_controller/state']
+    stamps = np.array([conv.stamp_to_ns(m.header.stamp) for _, m in records]) * 1e-9
+    y = np.array([m.position[list(m.name).index('y')] for _, m in records])
+    values = load_preset('physical')
+    core = simulate_sampled(build_model(values['joint_sim']),
+                            build_controller(values['ebac_controller']), PHYSICAL_RUN_S, T_S,
+                            build_profile(values['ebac_controller']),
+                            values['joint_sim']['substeps'], command_delay_samples=delay)
+    np.testing.assert_allclose(y, core.y[np.rint(stamps / T_S).astype(int)], rtol=0,
+                               atol=1e-9)
+    when, dominant = _dominant(topics)
+    margins = set(dominant['step_margin_samples'].tolist())
+    assert len(margins) == 1, margins        # known from the first report on (the plant waited)
+    margin = margins.pop()
+    settled = settles(y, float(values['ebac_controller']['step_final']))
+    print(f'\nD = {delay}: step margin {margin:g}, frozen margin at the end '
+          f'{dominant["delay_margin_samples"][-1]:g}, settled {settled}')
+    assert settled == (delay < margin)
+    assert abs(margin - delay) <= 1          # the sweep sits at the boundary
+    if settled:
+        return
+    peak = np.argmax((np.diff(y[:-1]) > 0) & (np.diff(y[1:]) <= 0) & (y[1:-1] > y[-1]))
+    said = when[dominant['delay_samples'] >= margin]
+    assert said.size and said[0] < stamps[peak + 1], (said[:3], stamps[peak + 1])

@@ -122,6 +122,7 @@
         <limitY/>
         <curve name="/dpm_monitor/dominant/delay_samples/position" color="#1f77b4"/>
         <curve name="/dpm_monitor/dominant/delay_margin_samples/position" color="#d62728"/>
+        <curve name="/dpm_monitor/dominant/step_margin_samples/position" color="#2ca02c"/>
        </plot>
       </DockArea>
       <DockArea name="Sampled loop: spectral radius |z| max (1 = unstable)">

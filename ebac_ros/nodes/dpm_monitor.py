@@ -1,9 +1,8 @@
 """
 Dynamic pole motion monitor: node ``/dpm_monitor``.
 
-It freezes psi(x3) and the gains K_p(e), K_v(e) of a sample and calls
-:func:`ebac_ros.core.analyze_poles` (the continuous loop) and
-:func:`ebac_ros.core.sampled.analyze_sampled` (the sampled loop that runs, at the command delay
+It freezes psi(x3) and the gains K_p(e), K_v(e) of a sample and calls ``analyze_poles`` (the
+continuous loop) and ``analyze_sampled`` (the sampled loop that runs, at the command delay
 measured from the records' ``state_age_s``, with its delay margin); it publishes ``~/poles``,
 ``~/dominant``, ``~/sampled_poles`` (README topic table) with the sample stamp, ``~/markers``,
 ``~/config`` and ``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
@@ -11,7 +10,8 @@ measured from the records' ``state_age_s``, with its delay margin); it publishes
 node's subscription that no executor spins; records lost to a full queue are counted. Reports
 are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
 ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
-``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``.
+``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``. The step
+delay margin, of the controller's ``~/config``, is searched on a thread of its own.
 """
 
 
@@ -27,14 +27,18 @@ from ebac_ros.core import analyze_poles, LoopModel, PoleReport
 from ebac_ros.core.errors import EbacError
 from ebac_ros.core.plant import psi as psi_of
 from ebac_ros.core.poles import is_reported
-from ebac_ros.core.sampled import analyze_sampled, frozen_zoh, SampledPoleReport
+from ebac_ros.core.sampled import (analyze_sampled, DELAY_MARGIN_CAP, frozen_zoh,
+                                   SampledPoleReport)
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import run_node, shutdown_safe
+from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
 from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
                                 MONITOR_INPUT_QOS)
-from ebac_ros.preset import build_model, model_from_record, PARAMETERS
+from ebac_ros.nodes.step_margin_worker import StepMarginWorker
+from ebac_ros.preset import (build_controller, build_model, build_profile, model_from_record,
+                             PARAMETERS)
 from ebac_ros.wire import topics
 from ebac_ros.wire.config import config_topic, full_node_name, parse_config
 from rcl_interfaces.msg import SetParametersResult
@@ -73,6 +77,8 @@ MARGIN_RTOL = 0.01
 #: by a6 * 5e-6 at most; the paper's psi stays within 1e-4 of 1, so a run needs a few dozen).
 PSI_DIGITS = 5
 ZOH_CACHE = 4096
+#: Longest wall time one step-margin search may take in the worker before it runs in-process.
+STEP_MARGIN_TIMEOUT_S = 600.0
 
 _LEVEL_WORDS = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                 DiagnosticStatus.ERROR: 'ERROR', DiagnosticStatus.STALE: 'STALE'}
@@ -120,6 +126,21 @@ class DpmMonitor(TableParameters, Node):
         self._model_config_sub = self.create_subscription(
             String, config_topic(self._model_node), shutdown_safe(self, self._on_model_config),
             CONFIG_QOS)
+        self._model_parameters: Dict[str, Any] = {}
+        self._controller_parameters: Optional[Dict[str, Any]] = None
+        # The search runs in a worker process (seconds of simulation that would hold the GIL),
+        # started now so that its imports are done when the first configuration comes.
+        self._core_worker = GuardWorker(self.get_logger().warning)
+        if float(self._values['step_margin_duration_s']) > 0.0:
+            self._core_worker.start()
+        self._step_margin = StepMarginWorker(
+            lambda *args: self._core_worker.call('step_delay_margin', args,
+                                                 timeout_s=STEP_MARGIN_TIMEOUT_S),
+            self._on_step_margin_error)
+        self._step_margin_period_s: Optional[float] = None
+        self._controller_config_sub = self.create_subscription(
+            String, config_topic(self._controller_node),
+            shutdown_safe(self, self._on_controller_config), CONFIG_QOS)
         self._diagnostics_timer = self.create_timer(
             DIAGNOSTICS_PERIOD_S, shutdown_safe(self, self._on_diagnostics_timer),
             clock=self._steady)
@@ -187,6 +208,7 @@ class DpmMonitor(TableParameters, Node):
     def _on_parameters_set(self, params: List[Parameter]) -> None:
         self._values = read_all(self, TABLE)
         self._period_ns = int(round(float(self._values['period_s']) * conv.NS_PER_S))
+        self._submit_step_margin()
         if any(p.name == 'input_period_s' for p in params):
             self._input_timer.cancel()
             self.destroy_timer(self._input_timer)
@@ -194,7 +216,9 @@ class DpmMonitor(TableParameters, Node):
         self._config_pub.publish(self._values, self._last_published_ns)
 
     def destroy_node(self) -> None:
-        """Destroy the hidden input node with this one."""
+        """Destroy the hidden input node with this one; end the step-margin thread."""
+        self._step_margin.stop()
+        self._core_worker.close()
         self._input_node.destroy_node()
         super().destroy_node()
 
@@ -210,6 +234,7 @@ class DpmMonitor(TableParameters, Node):
             return
         period_s = record.parameters.get('period_s')
         self._record_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
+        self._model_parameters = dict(record.parameters)
         self._set_model(model, config_topic(self._model_node))
 
     def _on_model_timeout(self) -> None:
@@ -227,9 +252,45 @@ class DpmMonitor(TableParameters, Node):
         self._model_source = source
         self._zoh.clear()
         self._margin_at = None
+        self._submit_step_margin()
         pending, self._pending = self._pending, []
         for stamp_ns, state_raw in pending:
             self._analyze(stamp_ns, state_raw)
+
+    # -- the step delay margin --------------------------------------------------------------
+    def _on_controller_config(self, msg: String) -> None:
+        try:
+            self._controller_parameters = dict(parse_config(msg.data).parameters)
+        except (EbacError, ValueError, TypeError) as err:
+            self.get_logger().error(f'could not read {config_topic(self._controller_node)}: '
+                                    f'{err}')
+            return
+        self._submit_step_margin()
+
+    def _submit_step_margin(self) -> None:
+        """Hand the configuration in force to the step-margin thread (when it is known)."""
+        duration_s = float(self._values['step_margin_duration_s'])
+        period_s = self._period_s()
+        if (duration_s <= 0.0 or self._model is None or period_s is None
+                or self._controller_parameters is None):
+            return
+        try:
+            params = build_controller(self._controller_parameters)
+            profile = build_profile(self._controller_parameters)
+        except (EbacError, ValueError, TypeError, KeyError) as err:
+            self._problem(DiagnosticStatus.WARN, f'no step delay margin: {err}')
+            return
+        substeps = self._model_parameters.get('substeps', 1)
+        x0 = self._model_parameters.get('initial_state')
+        x0 = [float(v) for v in x0] if isinstance(x0, (list, tuple)) and len(x0) == 4 else None
+        substeps = int(substeps) if isinstance(substeps, int) and substeps > 0 else 1
+        key = (repr(params), repr(profile), self._model_source,
+               repr(sorted(self._model_parameters.items())), period_s, substeps, duration_s)
+        self._step_margin.submit(key, (self._model, params, profile, period_s, substeps,
+                                       duration_s, DELAY_MARGIN_CAP, x0))
+
+    def _on_step_margin_error(self, err: Exception) -> None:
+        self._problem(DiagnosticStatus.WARN, f'step delay margin failed: {err}')
 
     # -- samples ---------------------------------------------------------------------------
     def _subscribe_when_published(self) -> bool:
@@ -347,8 +408,9 @@ class DpmMonitor(TableParameters, Node):
         poles_msg, dominant_msg = conv.pole_report_to_msgs(report, stamp_ns)
         dominant_msg.name += list(topics.DOMINANT_SAMPLED_NAMES)
         dominant_msg.position = list(dominant_msg.position) + (
-            [sampled.spectral_radius, float(sampled.delay_samples), self._margin_samples]
-            if sampled is not None else [math.nan] * 3)
+            [sampled.spectral_radius, float(sampled.delay_samples), self._margin_samples,
+             self._step_margin.value]
+            if sampled is not None else [math.nan] * len(topics.DOMINANT_SAMPLED_NAMES))
         self._poles_pub.publish(poles_msg)
         self._dominant_pub.publish(dominant_msg)
         if sampled is not None:
@@ -385,6 +447,10 @@ class DpmMonitor(TableParameters, Node):
         period_s = self._period_s()
         if period_s is None or self._model is None:
             return None
+        if period_s != self._step_margin_period_s:
+            # The period is known now (from the stamps, without a model record).
+            self._step_margin_period_s = period_s
+            self._submit_step_margin()
         key = round(float(psi_of(x3)), PSI_DIGITS)
         zoh = self._zoh.get(key)
         if zoh is None:
@@ -414,9 +480,13 @@ class DpmMonitor(TableParameters, Node):
             return DiagnosticStatus.ERROR
         if sampled is not None:
             delay = sampled.delay_samples
-            if not sampled.stable or delay >= self._margin_samples:
+            # The frozen margin (of this operating point) and the step's (of the whole
+            # transient): nan, while the step's is computed, compares False.
+            least = min(self._margin_samples, self._step_margin.value,
+                        key=lambda m: m if not math.isnan(m) else math.inf)
+            if not sampled.stable or delay >= least:
                 return DiagnosticStatus.ERROR
-            if 2 * delay >= self._margin_samples:
+            if 2 * delay >= least:
                 return DiagnosticStatus.WARN
         if margin < float(self._values['warn_margin_rad_s']):
             return DiagnosticStatus.WARN
@@ -460,7 +530,8 @@ class DpmMonitor(TableParameters, Node):
             if sampled is not None:
                 message = (f'{message}; sampled loop: |z| max {sampled.spectral_radius:.6f} at '
                            f'the measured delay of {sampled.delay_samples} samples, delay margin '
-                           f'{self._margin_samples:g} samples')
+                           f'{self._margin_samples:g} samples here and '
+                           f'{self._step_margin.value:g} for the step')
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: dynamic poles',
                                   message=message, hardware_id='ebac_ros/dpm_monitor')
         status.values = [
@@ -472,6 +543,7 @@ class DpmMonitor(TableParameters, Node):
             KeyValue(key='pole_model', value=str(self._values['pole_model'])),
             KeyValue(key='last_problem', value=self._last_problem),
             KeyValue(key='input_silence_s', value=f'{silence_s:.3f}'),
+            KeyValue(key='step_margin_samples', value=f'{self._step_margin.value:g}'),
         ]
         if report is not None:
             status.values.append(KeyValue(key='margin_rad_s', value=f'{report.margin_rad_s:g}'))

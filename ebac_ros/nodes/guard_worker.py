@@ -1,14 +1,15 @@
 """
-The stability guard's judgement in a process of its own, so that a judged set never holds the loop.
+The core's long computations in a process of its own, so that they never hold a node's threads.
 
 The controller's on-set callback sends the loop model and the candidate gains to the worker and
-waits for the finding (:func:`ebac_ros.core.guard.find_unstable_point`); waiting releases the
-GIL, so the loop thread runs through the judgement. The controller starts the worker with
-itself (its imports take about a second of CPU, at nice 10 so that they yield to the loop), in
-a session of its own (a terminal's SIGINT is for the nodes); it imports no ROS and ends when its
-stdin closes: when the controller closes it or ends, however it ends. When it cannot be
-started, dies or does not answer in time, the guard judges in-process and logs that once.
-Frames on the pipes: a 4-byte little-endian length, then a pickle.
+waits for the finding (:func:`ebac_ros.core.guard.find_unstable_point`); the monitor's
+step-margin thread sends a configuration and waits for its step delay margin
+(:func:`ebac_ros.core.step_margin.step_delay_margin`, seconds of simulation). Waiting releases
+the GIL, so the node's other threads run through it. A node starts its worker (imports: about a
+second of CPU, at a nice value that yields to the loop) in a session of its own (a terminal's
+SIGINT is for the nodes); it imports no ROS and ends when its stdin closes: when the node closes
+it or ends, however it ends. When it cannot be started, dies or does not answer in time, the
+call runs in-process and that is logged once. Frames: a 4-byte little-endian length, a pickle.
 """
 
 import os
@@ -19,11 +20,12 @@ import struct
 import subprocess
 import sys
 import threading
-from typing import Any, BinaryIO, Callable, Optional
+from typing import Any, BinaryIO, Callable, Dict, Optional
 
 from ebac_ros.core.ebac import EbacParams
 from ebac_ros.core.guard import find_unstable_point, GUARD_POINTS, GuardFinding
 from ebac_ros.core.loop import LoopModel
+from ebac_ros.core.step_margin import step_delay_margin
 
 #: How long a judgement may take in the worker before the guard judges in-process (s); the
 #: first one may include the worker's start (Python, numpy, the core: 1-2 s of CPU here).
@@ -32,32 +34,51 @@ FIRST_REPLY_TIMEOUT_S = 30.0
 #: The worker's nice increment: its start and its judgements yield to the loop and the monitor.
 NICE = 10
 _LENGTH = struct.Struct('<I')
+#: What a worker computes, by the name a request gives.
+FUNCTIONS: Dict[str, Callable[..., Any]] = {'find_unstable_point': find_unstable_point,
+                                            'step_delay_margin': step_delay_margin}
 
 
 class GuardWorker:
     """
-    The worker process of one controller; :meth:`judge` is safe from any thread.
+    The worker process of one node; :meth:`judge` and :meth:`call` are safe from any thread.
 
-    ``log`` receives one line when the worker cannot be used (the judgement then runs here).
+    ``log`` receives one line when the worker cannot be used (the call then runs here); ``nice``
+    is the worker's nice increment.
     """
 
-    def __init__(self, log: Callable[[str], None]) -> None:
+    def __init__(self, log: Callable[[str], None], nice: int = NICE) -> None:
         self._log = log
+        self._nice = int(nice)
         self._lock = threading.Lock()
         self._process: Optional[subprocess.Popen] = None
         self._failed = False
+        self._closed = False
         self._fresh = False     # started, no answer yet: its imports may still be running
 
     def judge(self, model: LoopModel, params: EbacParams, reference: float,
               error_range: float, period_s: Optional[float] = None,
               delay_samples: int = 0) -> Optional[GuardFinding]:
         """Return :func:`find_unstable_point` of the arguments, computed by the worker."""
-        request = (model, params, float(reference), float(error_range), GUARD_POINTS,
-                   period_s, int(delay_samples))
+        return self.call('find_unstable_point', (
+            model, params, float(reference), float(error_range), GUARD_POINTS, period_s,
+            int(delay_samples)))
+
+    def call(self, name: str, args: tuple, timeout_s: float = REPLY_TIMEOUT_S) -> Any:
+        """
+        Return ``FUNCTIONS[name](*args)``, computed by the worker (in-process if it cannot).
+
+        Raises what the function raises, and RuntimeError once the worker is closed.
+        """
+        function = FUNCTIONS[name]
         with self._lock:
-            reply = None if self._failed else self._ask(request)
+            if self._closed:
+                raise RuntimeError('the worker is closed')
+            reply = None if self._failed else self._ask((name, args), timeout_s)
         if reply is None or reply[0] != 'ok':
-            return find_unstable_point(*request)    # raises what the worker could not say
+            if self._closed:
+                raise RuntimeError('the worker is closed')
+            return function(*args)    # raises what the worker could not say
         return reply[1]
 
     def start(self) -> None:
@@ -65,7 +86,7 @@ class GuardWorker:
         with self._lock:
             if self._process is None and not self._failed:
                 try:
-                    self._process = _start()
+                    self._process = _start(self._nice)
                     self._fresh = True
                 except OSError as err:
                     self._log(f'stability guard: judging in-process ({err})')
@@ -78,23 +99,29 @@ class GuardWorker:
         return process.pid if process is not None and process.poll() is None else None
 
     def close(self) -> None:
-        """End the worker (its stdin closes; killed if it has not ended within 1 s)."""
+        """End the worker (stdin closed; killed after 1 s), also while a call waits for it."""
+        self._closed = self._failed = True
+        process = self._process
+        if process is not None:
+            process.kill()       # a waiting call sees its pipe end, without the lock
         with self._lock:
-            self._failed = True
             self._stop()
 
-    def _ask(self, request: Any) -> Optional[Any]:
+    def _ask(self, request: Any, timeout_s: float) -> Optional[Any]:
         try:
             if self._process is None:
-                self._process = _start()
+                self._process = _start(self._nice)
                 self._fresh = True
-            timeout_s = FIRST_REPLY_TIMEOUT_S if self._fresh else REPLY_TIMEOUT_S
-            _write_frame(self._process.stdin, request)
-            reply = _read_frame(self._process.stdout.fileno(), timeout_s)
+            process = self._process
+            if self._fresh:
+                timeout_s = max(timeout_s, FIRST_REPLY_TIMEOUT_S)
+            _write_frame(process.stdin, request)
+            reply = _read_frame(process.stdout.fileno(), timeout_s)
             self._fresh = False
             return reply
-        except (OSError, EOFError, TimeoutError, pickle.PickleError) as err:
-            self._log(f'stability guard: judging in-process from now on ({err})')
+        except (OSError, EOFError, TimeoutError, ValueError, pickle.PickleError) as err:
+            if not self._closed:
+                self._log(f'core worker: computing in-process from now on ({err})')
             self._failed = True
             self._stop()
             return None
@@ -117,15 +144,15 @@ class GuardWorker:
 
 #: The worker's command: lower its priority and ignore SIGINT before it imports anything heavy.
 _MAIN = ('import os, signal; signal.signal(signal.SIGINT, signal.SIG_IGN); '
-         f'os.nice({NICE}); '
+         'os.nice({nice}); '
          'from ebac_ros.nodes.guard_worker import main; main()')
 
 
-def _start() -> subprocess.Popen:
+def _start(nice: int) -> subprocess.Popen:
     root = str(Path(__file__).resolve().parents[2])    # the folder that holds ebac_ros/
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(p for p in (root, env.get('PYTHONPATH', '')) if p)
-    return subprocess.Popen([sys.executable, '-c', _MAIN],
+    return subprocess.Popen([sys.executable, '-c', _MAIN.format(nice=nice)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                             start_new_session=True, close_fds=True)
 
@@ -155,19 +182,19 @@ def _read_frame(fd: int, timeout_s: Optional[float]) -> Any:
 
 
 def serve(stdin: int, stdout: BinaryIO) -> None:
-    """Answer requests until ``stdin`` closes: ('ok', finding) or ('error', what went wrong)."""
+    """Answer (name, args) until ``stdin`` closes: ('ok', value) or ('error', what went wrong)."""
     while True:
         try:
-            request = _read_frame(stdin, None)
+            name, args = _read_frame(stdin, None)
         except EOFError:
             return
         try:
-            reply = ('ok', find_unstable_point(*request))
-        except Exception as err:    # the controller judges it again, and raises it there
+            reply = ('ok', FUNCTIONS[name](*args))
+        except Exception as err:    # the node computes it again, and raises it there
             reply = ('error', f'{type(err).__name__}: {err}')
         _write_frame(stdout, reply)
 
 
 def main() -> None:
-    """Serve the controller on stdin and stdout (see :data:`_MAIN`)."""
+    """Serve the node on stdin and stdout (see :data:`_MAIN`)."""
     serve(sys.stdin.fileno(), sys.stdout.buffer)

@@ -36,6 +36,8 @@ STATE_FULL_NAMES = STATE_RECORD_NAMES + STATE_STATS_NAMES
 #: The ``~/dominant`` record of the monitor.
 DOMINANT_NAMES = ('zeta', 'wn_rad_s', 'bandwidth_rad_s', 'bandwidth_3db_rad_s', 'margin_rad_s')
 #: After those, the sampled loop that runs (core/sampled.py): its spectral radius at the delay
-#: measured, that delay and the delay margin, in samples of the loop's period.
-DOMINANT_SAMPLED_NAMES = ('sampled_radius', 'delay_samples', 'delay_margin_samples')
+#: measured, that delay, the delay margin of the frozen loop at this point and the step's delay
+#: margin (core/step_margin.py), in samples of the loop's period.
+DOMINANT_SAMPLED_NAMES = ('sampled_radius', 'delay_samples', 'delay_margin_samples',
+                          'step_margin_samples')
 SAMPLED_POLES = '/dpm_monitor/sampled_poles'
