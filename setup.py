@@ -10,7 +10,7 @@ package_name = 'ebac_ros'
 # Node executables and tools: `ros2 run ebac_ros <name>` finds them in lib/ebac_ros
 # (setup.cfg points the scripts there), pip puts them in the venv's bin/.
 _NODES = ('joint_sim', 'ebac_controller', 'ebac_loop', 'dpm_monitor', 'mcap_recorder',
-          'mcap_player')
+          'mcap_player', 'mujoco_joint')
 _TOOLS = (
     ('ebac_reproduce', 'ebac_ros.tools.reproduce:main'),
     ('ebac_demo', 'ebac_ros.tools.demo:main'),
@@ -28,6 +28,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config',
          sorted(glob('config/*.yaml')) + ['config/fastdds.xml']),
+        # The MuJoCo plant's MJCF (nodes/mujoco_joint.py).
+        ('share/' + package_name + '/config/mujoco', sorted(glob('config/mujoco/*.xml'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
         # Viewer layouts (README: Viewing runs in Foxglove and PlotJuggler).
         ('share/' + package_name + '/config/foxglove', ['config/foxglove/ebac.json']),

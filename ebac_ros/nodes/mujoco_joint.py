@@ -1,0 +1,300 @@
+"""
+A MuJoCo joint behind ros2_control's topics: node ``/mujoco_joint``.
+
+It loads an MJCF (``mjcf_file``; '' = the physical preset's ``config/mujoco/flexible_joint.xml``)
+and speaks what joint_state_broadcaster and ``effort_controllers/JointGroupEffortController``
+speak: ``sensor_msgs/JointState`` on ``joint_states`` with every hinge of the MJCF in its own
+order (angles from the world, see :class:`ebac_ros.mujoco_plant.MujocoJoint`), and
+``std_msgs/Float64MultiArray`` on ``effort_controller/commands``, ``data[i]`` the torque of
+``joints[i]``; a message with a non-finite value or the wrong length is dropped and the last
+command held (``command_timeout_s`` 0, the default, holds it forever as ros2_control does).
+Both names are relative: remap them (``-r joint_states:=...``) or push the node into a
+namespace. ``clock_mode`` realtime steps a deadline loop on the steady clock with wall-clock
+stamps; lockstep publishes sample k at sim time k * period_s with ``/clock`` and advances only
+when that sample's command arrives, so a run is exact and repeatable. Its latched ``~/config``
+carries the model its MJCF describes (``plant.*``, ``drive.*`` by
+:func:`ebac_ros.mujoco_plant.describe_flexible_joint`): with ``model_node:=mujoco_joint`` the
+guard, the monitor and ``ebac_analyze --model-node mujoco_joint`` use it.
+
+The dynamics are MuJoCo's alone: this module imports nothing of ``ebac_ros.core``, so it is an
+oracle independent of the package's plant.
+"""
+
+import math
+import sys
+import time
+from typing import Any, Dict, List, Optional, Tuple
+
+from ebac_ros.mujoco_plant import (default_mjcf_path, describe_flexible_joint, MujocoJoint,
+                                   MujocoModelError)
+from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, CONFIG_QOS, DATA_QOS
+from ebac_ros.wire.config import config_text, ConfigRecord
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+NODE_NAME = 'mujoco_joint'
+WAIT_LOG_PERIOD_S = 5.0
+NS_PER_S = 1_000_000_000
+
+#: name: (default, description, (min, max) or None, read_only)
+PARAMETERS: Dict[str, Tuple[Any, str, Optional[Tuple[float, float]], bool]] = {
+    'mjcf_file': ('', "MJCF file of the plant ('' = the physical preset's "
+                  'config/mujoco/flexible_joint.xml)', None, True),
+    'period_s': (0.001, 'Sample period (s): a whole number of the MJCF timestep', (1e-5, 1.0),
+                 True),
+    'clock_mode': ('realtime', '"realtime": deadline loop, wall-clock stamps; "lockstep": '
+                   'publish /clock, one sample per command', None, True),
+    'joints': (['motor_joint'], 'Joints commanded, in command order (data[i] -> joints[i])',
+               None, True),
+    'link_joint': ('link_joint', "The link's hinge, for the model description (the motor is "
+                   'joints[0])', None, True),
+    'world_angles': (True, 'Publish hinge angles from the world (theta_L), not relative to '
+                     'the parent body', None, True),
+    'publish_model': (True, 'Describe the MJCF as eq. (12) on ~/config (plant.*, drive.*)',
+                      None, True),
+    'duration_s': (0.0, 'Stop after this much simulated time (s); 0 = run forever',
+                   (0.0, 1e7), True),
+    'wait_for_subscribers': (1, 'Before the first sample wait for this many subscriptions on '
+                             'joint_states (and, in lockstep, a command publisher)', None, True),
+    'wait_for_topics': ('', 'Also wait for subscriptions on these topics: TOPIC[:COUNT],...',
+                        None, True),
+    'start_delay_s': (0.0, 'Wall time to wait before the first sample (s)', (0.0, 60.0), True),
+    'command_timeout_s': (0.0, 'Real time: a command older than this becomes 0 (s); 0 = hold '
+                          'the last command forever (ros2_control)', (0.0, 10.0), False),
+    'clock_period_s': (0.01, 'Lockstep: /clock every this much sim time (s)', (0.0, 10.0),
+                       False),
+    'lockstep_timeout_s': (0.5, 'Lockstep: log a stall after this much wall time without the '
+                           "sample's command (s); time holds", (1e-3, 60.0), False),
+}
+
+
+def _wanted_topics(text: str) -> List[Tuple[str, int]]:
+    wanted = []
+    for entry in (e.strip() for e in text.split(',')):
+        if entry:
+            topic, _, count = entry.partition(':')
+            wanted.append((topic, int(count) if count else 1))
+    return wanted
+
+
+class MujocoJointNode(Node):
+    """Node ``/mujoco_joint``: an MJCF plant in real time or lockstep."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, text, limits, read_only) in PARAMETERS.items():
+            descriptor = ParameterDescriptor(description=text, read_only=read_only)
+            if limits is not None and isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=limits[0], to_value=limits[1])]
+            self.declare_parameter(name, default, descriptor)
+        self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        if self._values['clock_mode'] not in ('realtime', 'lockstep'):
+            raise MujocoModelError(f'clock_mode: {self._values["clock_mode"]!r} is not '
+                                   'realtime or lockstep')
+        path = str(self._values['mjcf_file']) or str(default_mjcf_path())
+        self._joints = [str(j) for j in self._values['joints']]
+        self._plant = MujocoJoint(path, float(self._values['period_s']), self._joints,
+                                  bool(self._values['world_angles']))
+        self._dt_ns = int(round(float(self._values['period_s']) * NS_PER_S))
+        self._lockstep = self._values['clock_mode'] == 'lockstep'
+        if self._lockstep and self.get_parameter('use_sim_time').value:
+            self.set_parameters([Parameter('use_sim_time', value=False)])
+
+        self._state_pub = self.create_publisher(JointState, 'joint_states', DATA_QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+                           if self._lockstep else None)
+        self._command_sub = self.create_subscription(
+            Float64MultiArray, 'effort_controller/commands', self._on_command, COMMAND_QOS)
+        self._config_pub = self.create_publisher(String, '~/config', CONFIG_QOS)
+        self._config_pub.publish(String(data=config_text(ConfigRecord(
+            self.get_fully_qualified_name(), 0, None, self._record(path)))))
+
+        self._command = [0.0] * len(self._joints)
+        self._command_time_s = -math.inf
+        self._published = 0
+        self._answers = 0
+        self._dropped = 0
+        self._unsolicited = 0
+        self._skipped = 0
+        self._stalls = 0
+        self._next_clock_ns = 0
+        self._msg = JointState()
+        self._msg.name = list(self._plant.names)
+        self.get_logger().info(
+            f'{self._values["clock_mode"]} at {1.0 / float(self._values["period_s"]):g} Hz: '
+            f'{path} ({self._plant.substeps} MuJoCo steps of {self._plant.model.opt.timestep:g}'
+            f' s per sample), joints {self._plant.names}, commands {self._joints}')
+
+    def _record(self, path: str) -> Dict[str, Any]:
+        """Return the ~/config parameters: this node's, and the model the MJCF describes."""
+        record: Dict[str, Any] = {k: v for k, v in self._values.items()}
+        record['mjcf_file'] = path
+        if not self._values['publish_model']:
+            return record
+        try:
+            record.update(describe_flexible_joint(self._plant, self._joints[0],
+                                                  str(self._values['link_joint'])))
+        except MujocoModelError as err:
+            # No plant.* a reader could mistake for a model: 'unknown' builds none.
+            record['plant.model'] = 'unknown'
+            record['model_error'] = str(err)
+            self.get_logger().warning(f'no model description of {path}: {err}')
+        return record
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        # Lockstep: the n-th command answers the n-th sample; a dropped one answers it too
+        # (the joint must not wait because the controller sent NaN) and the last is held.
+        if self._lockstep:
+            if self._answers >= self._published:
+                self._unsolicited += 1
+                return
+            self._answers += 1
+        else:
+            self._answers = self._published
+        data = list(msg.data)
+        if len(data) != len(self._joints) or not all(math.isfinite(v) for v in data):
+            self._dropped += 1
+            if self._dropped == 1 or self._dropped % 1000 == 0:
+                self.get_logger().warning(
+                    f'dropped command {data!r} ({self._dropped} so far): needs '
+                    f'{len(self._joints)} finite values for {self._joints}; holding '
+                    f'{self._command}')
+            return
+        self._command = data
+        self._command_time_s = time.monotonic()
+
+    # -- samples ---------------------------------------------------------------------------
+    def _publish_sample(self, stamp_ns: int) -> None:
+        msg = self._msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, NS_PER_S)
+        msg.position = self._plant.positions()
+        msg.velocity = self._plant.velocities()
+        msg.effort = self._plant.efforts()
+        self._published += 1
+        self._state_pub.publish(msg)
+        if self._clock_pub is not None and stamp_ns >= self._next_clock_ns:
+            clock = ClockMsg()
+            clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, NS_PER_S)
+            self._clock_pub.publish(clock)
+            self._next_clock_ns = stamp_ns + int(
+                round(float(self.get_parameter('clock_period_s').value) * NS_PER_S))
+
+    def _duration_reached(self) -> bool:
+        duration = float(self._values['duration_s'])
+        return duration > 0.0 and self._plant.t_s >= duration - 0.5 * self._plant.period_s
+
+    def _wait_for_peers(self, executor: SingleThreadedExecutor) -> None:
+        wanted = int(self._values['wait_for_subscribers'])
+        topics = _wanted_topics(str(self._values['wait_for_topics']))
+        next_log_s = time.monotonic() + WAIT_LOG_PERIOD_S
+        while rclpy.ok(context=self.context):
+            missing = []
+            if self._state_pub.get_subscription_count() < wanted:
+                missing.append(f'{wanted} subscriptions on {self._state_pub.topic_name}')
+            if self._lockstep and wanted > 0 and self._command_sub.get_publisher_count() < 1:
+                missing.append(f'a publisher on {self._command_sub.topic_name}')
+            missing += [f'{n} subscriptions on {t}' for t, n in topics
+                        if self.count_subscribers(t) < n]
+            if not missing:
+                break
+            if time.monotonic() >= next_log_s:
+                next_log_s += WAIT_LOG_PERIOD_S
+                self.get_logger().info('waiting for ' + ', '.join(missing))
+            executor.spin_once(timeout_sec=0.02)
+        end_s = time.monotonic() + float(self._values['start_delay_s'])
+        while rclpy.ok(context=self.context) and time.monotonic() < end_s:
+            executor.spin_once(timeout_sec=0.02)
+
+    def run(self) -> None:
+        """Run until ``duration_s`` of simulated time or a shutdown."""
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self)
+        try:
+            self._wait_for_peers(executor)
+            self.get_logger().info('first sample')
+            if self._lockstep:
+                self._run_lockstep(executor)
+            else:
+                self._run_realtime(executor)
+            # Let reliable readers take the last samples before the process exits.
+            end_s = time.monotonic() + 0.5
+            while rclpy.ok(context=self.context) and time.monotonic() < end_s:
+                executor.spin_once(timeout_sec=0.02)
+        finally:
+            executor.remove_node(self)
+            self.get_logger().info(
+                f'done: {self._plant.step_index} samples, {self._dropped} dropped commands, '
+                f'{self._unsolicited} unsolicited, {self._skipped} samples skipped (late), '
+                f'{self._stalls} stalls')
+
+    def _run_lockstep(self, executor: SingleThreadedExecutor) -> None:
+        while rclpy.ok(context=self.context) and not self._duration_reached():
+            self._publish_sample(self._plant.step_index * self._dt_ns)
+            stall_at_s = time.monotonic() + float(
+                self.get_parameter('lockstep_timeout_s').value)
+            stalled = False
+            while self._answers < self._published:
+                if not rclpy.ok(context=self.context):
+                    return
+                if not stalled and time.monotonic() > stall_at_s:
+                    stalled = True
+                    self._stalls += 1
+                    self.get_logger().error(f'stalled: no command for sample '
+                                            f'{self._plant.step_index}; time holds')
+                executor.spin_once(timeout_sec=0.1)
+            self._plant.step(self._command)
+
+    def _run_realtime(self, executor: SingleThreadedExecutor) -> None:
+        period_s = float(self._values['period_s'])
+        start_s = time.monotonic()
+        while rclpy.ok(context=self.context):
+            now_s = time.monotonic()
+            due = int((now_s - start_s) / period_s)
+            timeout_s = float(self.get_parameter('command_timeout_s').value)
+            if timeout_s > 0.0 and now_s - self._command_time_s > timeout_s:
+                self._command = [0.0] * len(self._joints)
+            if due - self._plant.step_index > 1:
+                self._skipped += due - self._plant.step_index - 1
+            while self._plant.step_index < due:     # a late wake-up catches up, command held
+                self._plant.step(self._command)
+            if self._duration_reached():
+                return
+            self._publish_sample(self.get_clock().now().nanoseconds)
+            next_s = start_s + (due + 1) * period_s
+            while rclpy.ok(context=self.context):
+                wait_s = next_s - time.monotonic()
+                if wait_s <= 0.0:
+                    break
+                executor.spin_once(timeout_sec=wait_s)
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the node; exit code 0 when the run ends (duration or a signal), 2 on a bad MJCF."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = MujocoJointNode()
+        node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MujocoModelError as err:
+        print(f'{NODE_NAME}: {err}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
