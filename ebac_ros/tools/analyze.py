@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--preset', default=None,
                         help='preset for nodes whose config topic the bag lacks (an explicit '
                              'choice, labelled "preset (user choice)"; default: none)')
+    parser.add_argument('--model-node', default='joint_sim', metavar='NODE',
+                        help="the node whose ~/config record is the model: joint_sim "
+                             '(default, as the nodes\' model_node), mujoco_joint, dpm_monitor '
+                             '(its own plant.* copy) or its topic, e.g. /dpm_monitor/config')
     parser.add_argument('--band', type=float, default=0.02, help='settling band (0.02 = 2 %%)')
     parser.add_argument('--max-segment-s', type=float, default=10.0,
                         help='longest segment analyzed (s after its start)')
@@ -129,6 +133,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error('--pole-check-max must be >= 0 (0: every message)')
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         parser.error(f'--out {args.out} is a file, not a folder')
+    from ebac_ros.tools.analysis.config import model_node_name
+    try:
+        model_node = model_node_name(args.model_node)
+    except ValueError as err:
+        parser.error(str(err))
     args.bags = expand_bags(args.bags)
     from ebac_ros.tools.analysis import output
     from ebac_ros.tools.analysis.analyzer import AnalysisOptions, analyze_bag
@@ -140,7 +149,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                       max_segment_s=args.max_segment_s,
                                       min_hold_s=max(0.0, args.min_hold_s),
                                       pole_check_max=max(0, args.pole_check_max),
-                                      progress=None if args.quiet else sys.stderr, label=label)
+                                      progress=None if args.quiet else sys.stderr, label=label,
+                                      model_node=model_node)
             analyses.append(analyze_bag(bag, options))
     except (EbacError, OSError) as err:
         print(f'ebac_analyze: error: {err}', file=sys.stderr)

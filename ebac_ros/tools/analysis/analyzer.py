@@ -23,7 +23,7 @@ from ebac_ros.tools.analysis import decode
 from ebac_ros.tools.analysis.bounds import MAX_GAP_FRACTION, metric_bounds, MetricBounds, \
     too_wide
 from ebac_ros.tools.analysis.checks import PoleCheck
-from ebac_ros.tools.analysis.config import (CONFIG_TOPICS, ConfigTracker, CONTROLLER_NODE,
+from ebac_ros.tools.analysis.config import (config_topics, ConfigTracker, CONTROLLER_NODE,
                                             FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES,
                                             parse_config)
 from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
@@ -40,7 +40,13 @@ TOPICS = {
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
-READ_TOPICS = tuple(TOPICS.values()) + tuple(CONFIG_TOPICS)
+def read_topics(model_node: str = MODEL_NODE) -> Tuple[str, ...]:
+    """Return the topics read from a bag whose model comes from ``model_node``."""
+    return tuple(TOPICS.values()) + tuple(config_topics(model_node))
+
+
+#: The topics read from a bag whose model comes from joint_sim.
+READ_TOPICS = read_topics()
 #: Poles kept per monitor message (the paper's loop has 4 after the hidden pair is removed).
 POLE_WIDTH = 12
 #: Controller states kept for pairing the monitor's messages by stamp.
@@ -84,6 +90,9 @@ class AnalysisOptions:
         Where to print progress (None: nowhere).
     label
         Name of the bag in tables (default: the file's stem).
+    model_node
+        The node whose ``~/config`` record is the model (default joint_sim; mujoco_joint,
+        dpm_monitor or any node that publishes ``plant.*``/``drive.*``).
 
     """
 
@@ -96,6 +105,7 @@ class AnalysisOptions:
     pole_trace_budget: int = 2000
     progress: Optional[TextIO] = None
     label: Optional[str] = None
+    model_node: str = MODEL_NODE
 
 
 @dataclass
@@ -353,7 +363,9 @@ class BagAnalyzer:
         self.options = options
         label = options.label or (path.stem if path.is_file() else path.name)
         self.out = BagAnalysis(path=path, label=label, options=options)
-        self.config = ConfigTracker(options.preset)
+        self.config = ConfigTracker(options.preset, model_node=options.model_node)
+        self.config_topics = config_topics(options.model_node)
+        self.read_topics = read_topics(options.model_node)
         self.out.config = self.config
         self.states = StampWindow(_CS_COLUMNS, WINDOW)
         self.runs = RunTracker()
@@ -388,7 +400,7 @@ class BagAnalyzer:
         done_bytes = 0
         for file in files:
             size = file.stat().st_size
-            for batch in iter_batches(file, READ_TOPICS, integrity):
+            for batch in iter_batches(file, self.read_topics, integrity):
                 if self.check.stride == 1 and integrity.expected_counts is not None:
                     self._set_stride(integrity.expected_counts)
                 self._batch(batch.messages)
@@ -424,9 +436,9 @@ class BagAnalyzer:
         for message in messages:
             topic = message[0]
             self.out.counts[topic] = self.out.counts.get(topic, 0) + 1
-            if topic in CONFIG_TOPICS:
+            if topic in self.config_topics:
                 configs.append(message)
-                if CONFIG_TOPICS[topic] == MODEL_NODE:
+                if self.config_topics[topic] == self.config.model_node:
                     self._reset_marker(message)
             else:
                 data.append(message)
@@ -767,7 +779,7 @@ class BagAnalyzer:
                     'mcap tools may refuse the file: ebac_recover_bag rewrites it')
         expected = integrity.expected_counts
         if expected is not None:
-            for topic in READ_TOPICS:
+            for topic in self.read_topics:
                 lost = expected.get(topic, 0) - out.counts.get(topic, 0)
                 if lost > 0:
                     add(f'{topic}: {lost} of {expected[topic]} messages missing')
@@ -782,19 +794,23 @@ class BagAnalyzer:
                     if last is not None else f'{out.last_stamp_s:.6f} s')
             add(f'{TOPICS["state"]}: the bag is cut off: nothing after sample time {when} '
                 'is known')
+        def named(node: str) -> str:
+            return config.model_node if node == MODEL_NODE else node
         for node in NODES:
             source = config.source(node)
             if source == MISSING:
                 need = {MODEL_NODE: 'the model (poles, pole check)',
                         CONTROLLER_NODE: 'the gains per segment',
                         MONITOR_NODE: 'the pole model of the monitor (pole check)'}[node]
-                add(f'no /{node}/config in the bag: {need} not known; no preset is '
-                    'assumed (name one with --preset)')
+                add(f'no /{named(node)}/config in the bag: {need} not known; no preset is '
+                    'assumed (name one with --preset'
+                    + (', or the node that describes the model with --model-node)'
+                       if node == MODEL_NODE else ')'))
             elif source == FROM_PRESET:
-                add(f'no /{node}/config in the bag: its configuration is taken from '
+                add(f'no /{named(node)}/config in the bag: its configuration is taken from '
                     f'preset {config.preset!r} (the --preset choice)')
         if config.source(MODEL_NODE) != MISSING and model is None:
-            add('the joint_sim configuration does not give a valid model')
+            add(f'the {config.model_node} configuration does not give a valid model')
         for change in config.late:
             at = self._run_origin_ns(change.run)
             add(f'/{change.node}/config sequence {change.sequence} (from sample time '

@@ -7,6 +7,13 @@ again after every accepted change, with ``stamp_ns`` the sample time of the firs
 configuration applies to (see :mod:`ebac_ros.wire.config`). A bag of any recorder (``ros2 bag
 record``, ``rosbags-convert``, a replay re-recorded) therefore describes itself. Nothing else is
 used: no MCAP metadata, no ``/parameter_events``, no preset unless the user names one.
+
+The model (``plant.*``, ``drive.*``) is a description like ``/robot_description``: it comes from
+one named node's record, ``model_node`` (default ``joint_sim``, the same default as the
+controller's and the monitor's ``model_node`` parameter): ``mujoco_joint`` for the MuJoCo plant,
+``dpm_monitor`` for a hardware bag whose only model is the monitor's own copy, or any node that
+publishes such a record. Its records fill the model slot (keyed ``MODEL_NODE``); missing model
+keys take joint_sim's embedded defaults, as the nodes' ``model_from_record`` does.
 """
 
 from dataclasses import dataclass, field
@@ -15,7 +22,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 from ebac_ros.core import EbacParams, LoopModel
 from ebac_ros.core.errors import EbacError
-from ebac_ros.preset import build_controller, build_model, config_dir, load_preset, PARAMETERS
+from ebac_ros.preset import (build_controller, config_dir, defaults, load_preset,
+                             model_from_record, PARAMETERS)
 from ebac_ros.wire import cdr
 from ebac_ros.wire import config as wire_config
 
@@ -23,8 +31,31 @@ MODEL_NODE = 'joint_sim'
 CONTROLLER_NODE = 'ebac_controller'
 MONITOR_NODE = 'dpm_monitor'
 NODES = (MODEL_NODE, CONTROLLER_NODE, MONITOR_NODE)
-#: The config topic of each node.
+#: The config topic of each node (the model from joint_sim).
 CONFIG_TOPICS = {f'/{node}/config': node for node in NODES}
+
+
+def model_node_name(source: str) -> str:
+    """
+    Return the bare node name of a model source: 'mujoco_joint', '/dpm_monitor/config' -> ...
+
+    ``ValueError`` for an empty name.
+    """
+    name = source.strip().rstrip('/')
+    if name.endswith('/config'):
+        name = name[:-len('/config')]
+    name = name.rsplit('/', 1)[-1]
+    if not name:
+        raise ValueError(f'model source {source!r}: name a node (joint_sim) or its config topic '
+                         '(/joint_sim/config)')
+    return name
+
+
+def config_topics(model_node: str = MODEL_NODE) -> Dict[str, str]:
+    """Return the config topics read, each with its node, the model from ``model_node``."""
+    topics = {f'/{node}/config': node for node in (CONTROLLER_NODE, MONITOR_NODE)}
+    topics[f'/{model_node}/config'] = model_node
+    return topics
 #: Parameters of joint_sim that define the loop model.
 MODEL_KEYS = tuple(k for k in PARAMETERS[MODEL_NODE] if k.startswith(('plant.', 'drive.')))
 #: Parameters of the controller that define its gain law (listed with each segment).
@@ -90,10 +121,13 @@ class ConfigTracker:
     ----------
     preset
         A preset the user named explicitly for nodes without a config topic (None: none).
+    model_node
+        The node whose records are the model (bare name; default joint_sim).
 
     """
 
     preset: Optional[str] = None
+    model_node: str = MODEL_NODE
     configs: Dict[str, List[NodeConfig]] = field(default_factory=dict)
     changes: List[ConfigChange] = field(default_factory=list)
     late: List[ConfigChange] = field(default_factory=list)
@@ -120,11 +154,26 @@ class ConfigTracker:
         except (ValueError, TypeError):
             self.invalid += 1
             return None
-        if config.node not in NODES:
-            return None
-        history = self.configs.setdefault(config.node, [])
+        roles = [node for node in (CONTROLLER_NODE, MONITOR_NODE) if node == config.node]
+        if config.node == self.model_node:
+            roles.append(MODEL_NODE)    # the model slot, whichever node describes the model
+        new = None
+        for role in roles:
+            if self._take(config, role, processed_upto_ns, run, processed_run):
+                new = config
+        if new is not None:
+            self._model = None
+            self._controllers.clear()
+        return new
+
+    def _take(self, config: NodeConfig, role: str, processed_upto_ns: Optional[int], run: int,
+              processed_run: Optional[int]) -> bool:
+        """File ``config`` in ``role``'s history; False for a repeat."""
+        history = self.configs.setdefault(role, [])
         if any(c.sequence == config.sequence for c in history):
-            return None  # a transient-local repeat (a late subscriber, a re-recorded replay)
+            return False  # a transient-local repeat (a late subscriber, a re-recorded replay)
+        config = NodeConfig(node=role, sequence=config.sequence, stamp_ns=config.stamp_ns,
+                            parameters=config.parameters)
         previous = history[-1] if history else None
         self.runs[(config.node, config.sequence)] = int(run)
         history.append(config)
@@ -140,9 +189,7 @@ class ConfigTracker:
                     and processed_upto_ns is not None and config.stamp_ns <= processed_upto_ns
                     and (processed_run is None or processed_run == run)):
                 self.late.append(change)
-        self._model = None
-        self._controllers.clear()
-        return config
+        return True
 
     # -- values -------------------------------------------------------------------------------
     def source(self, node: str) -> str:
@@ -189,10 +236,10 @@ class ConfigTracker:
         return None if current is None else current.sequence
 
     def model(self) -> Optional[LoopModel]:
-        """Return the loop model of joint_sim's configuration (None: missing or invalid)."""
+        """Return the loop model of the model node's record (None: missing or invalid)."""
         key = len(self.configs.get(MODEL_NODE, []))
         if self._model is None or self._model[0] != key:
-            self._model = (key, _build_or_none(build_model, self.values(MODEL_NODE)))
+            self._model = (key, _build_or_none(model_from_record, self.values(MODEL_NODE)))
         return self._model[1]
 
     def controller(self, stamp_ns: Optional[int] = None, run: Optional[int] = None
@@ -236,7 +283,8 @@ class ConfigTracker:
         """
         if not self.configs.get(MODEL_NODE) or not self.configs.get(CONTROLLER_NODE):
             return self.preset if self.preset else 'unknown'
-        model = self.configs[MODEL_NODE][0].parameters
+        # A description names only the keys it defines; the rest are the embedded defaults.
+        model = {**defaults(MODEL_NODE), **self.configs[MODEL_NODE][0].parameters}
         ctl = self.configs[CONTROLLER_NODE][0].parameters
         for path in sorted(config_dir().glob('*.yaml')):
             try:

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from ebac_ros.tools.analysis.analyzer import (BagAnalysis, nan_report, READ_TOPICS,
+from ebac_ros.tools.analysis.analyzer import (BagAnalysis, nan_report, read_topics,
                                               SegmentResult)
 from ebac_ros.tools.analysis.config import changes_table, ConfigChange, NODES
 from ebac_ros.tools.report import build_result, format_table, ReproductionResult
@@ -161,7 +161,8 @@ def integrity_dict(analysis: BagAnalysis) -> Dict[str, Any]:
                     'topics': list(d.topics)} for d in integrity.damage],
         'missing_messages': None if expected is None else {
             t: expected[t] - analysis.counts.get(t, 0) for t in sorted(expected)
-            if t in READ_TOPICS and expected[t] > analysis.counts.get(t, 0)},
+            if t in read_topics(analysis.options.model_node)
+            and expected[t] > analysis.counts.get(t, 0)},
         'sample_gaps_s': [[g.start_s, g.end_s] for g in analysis.gaps],
         'sample_gaps': gaps_summary(analysis),
         'last_sample_s': (analysis.runs[-1].relative_s(analysis.runs[-1].last_stamp_ns)
@@ -196,7 +197,8 @@ def config_dict(analysis: BagAnalysis) -> Dict[str, Any]:
         history = config.configs.get(node, [])
         nodes[node] = {'source': config.source(node), 'messages': len(history),
                        'sequences': [c.sequence for c in history]}
-    return _plain({'preset_option': config.preset, 'nodes': nodes,
+    return _plain({'preset_option': config.preset, 'model_node': config.model_node,
+                   'nodes': nodes,
                    'controller': config.controller_summary(0),
                    'pole_model_monitor': config.pole_model()})
 
