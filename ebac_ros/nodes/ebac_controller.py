@@ -331,6 +331,10 @@ class EbacController(TableParameters, Node):
             # The sampled judgement takes a matrix exponential per grid point, tens of ms that
             # would hold the loop thread (a 90 ms hold after a reset, open loop, was measured).
             return
+        if self._model is None:
+            self.get_logger().info(f'stability guard: model from {self._model_topic} '
+                                   f'({record.node or "?"}, plant.model '
+                                   f'{record.parameters.get("plant.model", "?")})')
         self._model = model
         self._model_record = record.parameters
         period_s = record.parameters.get('period_s')
@@ -602,6 +606,8 @@ class EbacController(TableParameters, Node):
                                   message=message, hardware_id='ebac_ros/ebac_controller')
         status.values = [
             KeyValue(key='samples', value=str(self._samples)),
+            KeyValue(key='model_source', value=self._model_topic if self._model is not None
+                     else f'pending ({self._model_topic})'),
             KeyValue(key='malformed_joint_states', value=str(self._malformed)),
             KeyValue(key='fixed_gain_fallbacks', value=str(self._fallbacks)),
             KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
