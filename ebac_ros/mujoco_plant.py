@@ -275,7 +275,7 @@ def describe_flexible_joint(joint: MujocoJoint, motor: str, link: str) -> Dict[s
             raise MujocoModelError('at theta_L = 0 the link must hang straight down')
         rotor_perp = rotor_com - (rotor_com @ axis) * axis
         if float(np.linalg.norm(rotor_perp)) > 1e-12:
-            raise MujocoModelError('the rotor\'s centre of mass must be on its axis')
+            raise MujocoModelError("the rotor's centre of mass must be on its axis")
     k = float(m.jnt_stiffness[jl])
     b_m = float(m.dof_damping[dof_m])
     record: Dict[str, object] = {'drive.enabled': False}

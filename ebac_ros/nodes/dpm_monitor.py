@@ -36,7 +36,7 @@ from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_Q
                                 MONITOR_INPUT_QOS)
 from ebac_ros.preset import build_model, model_from_record, PARAMETERS
 from ebac_ros.wire import topics
-from ebac_ros.wire.config import config_topic, full_node_name, parse_config
+from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -208,8 +208,7 @@ class DpmMonitor(TableParameters, Node):
             if self._model is None:
                 self._set_model(self._own_model, 'own parameters')
             return
-        period_s = record.parameters.get('period_s')
-        self._record_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
+        self._record_period_s = model_period_s(record.parameters)
         self._set_model(model, config_topic(self._model_node))
 
     def _on_model_timeout(self) -> None:

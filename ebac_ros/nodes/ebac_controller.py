@@ -37,7 +37,7 @@ from ebac_ros.nodes.qos import (COMMAND_QOS, CONFIG_QOS, CONTROL_INPUT_QOS, DATA
                                 DIAGNOSTICS_QOS)
 from ebac_ros.preset import build_controller, build_profile, model_from_record, PARAMETERS
 from ebac_ros.wire import topics
-from ebac_ros.wire.config import config_topic, full_node_name, parse_config
+from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -337,8 +337,7 @@ class EbacController(TableParameters, Node):
                                    f'{record.parameters.get("plant.model", "?")})')
         self._model = model
         self._model_record = record.parameters
-        period_s = record.parameters.get('period_s')
-        self._model_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
+        self._model_period_s = model_period_s(record.parameters)
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
         # Once per model, on the executor thread (before the run: joint_sim publishes its model
         # when it starts), not by the worker (its start).

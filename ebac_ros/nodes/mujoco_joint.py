@@ -1,23 +1,16 @@
 """
 A MuJoCo joint behind ros2_control's topics: node ``/mujoco_joint``.
 
-It loads an MJCF (``mjcf_file``; '' = the physical preset's ``config/mujoco/flexible_joint.xml``)
-and speaks what joint_state_broadcaster and ``effort_controllers/JointGroupEffortController``
-speak: ``sensor_msgs/JointState`` on ``joint_states`` with every hinge of the MJCF in its own
-order (angles from the world, see :class:`ebac_ros.mujoco_plant.MujocoJoint`), and
-``std_msgs/Float64MultiArray`` on ``effort_controller/commands``, ``data[i]`` the torque of
-``joints[i]``; a message with a non-finite value or the wrong length is dropped and the last
-command held (``command_timeout_s`` 0, the default, holds it forever as ros2_control does).
-Both names are relative: remap them (``-r joint_states:=...``) or push the node into a
-namespace. ``clock_mode`` realtime steps a deadline loop on the steady clock with wall-clock
-stamps; lockstep publishes sample k at sim time k * period_s with ``/clock`` and advances only
-when that sample's command arrives, so a run is exact and repeatable. Its latched ``~/config``
-carries the model its MJCF describes (``plant.*``, ``drive.*`` by
-:func:`ebac_ros.mujoco_plant.describe_flexible_joint`): with ``model_node:=mujoco_joint`` the
-guard, the monitor and ``ebac_analyze --model-node mujoco_joint`` use it.
-
-The dynamics are MuJoCo's alone: this module imports nothing of ``ebac_ros.core``, so it is an
-oracle independent of the package's plant.
+It loads an MJCF (``mjcf_file``; '' = ``config/mujoco/flexible_joint.xml``, the physical preset)
+and speaks joint_state_broadcaster's and JointGroupEffortController's contract: every hinge of
+the MJCF on ``joint_states`` in its own order (angles from the world), ``data[i]`` of
+``effort_controller/commands`` the torque of ``joints[i]``; a non-finite or wrong-length command
+is dropped and the last one held (forever unless ``command_timeout_s`` > 0, as ros2_control).
+Relative names: remap them or push the node into a namespace. Real time: a deadline loop, wall
+stamps. Lockstep: sample k at sim time k * period_s with ``/clock``, advanced only by its
+command (exact, repeatable). Its latched ``~/config`` carries the model its MJCF describes
+(:func:`ebac_ros.mujoco_plant.describe_flexible_joint`), for ``model_node:=mujoco_joint``.
+The dynamics are MuJoCo's alone: nothing of ``ebac_ros.core`` is imported (an oracle).
 """
 
 import math
@@ -134,7 +127,7 @@ class MujocoJointNode(Node):
 
     def _record(self, path: str) -> Dict[str, Any]:
         """Return the ~/config parameters: this node's, and the model the MJCF describes."""
-        record: Dict[str, Any] = {k: v for k, v in self._values.items()}
+        record: Dict[str, Any] = dict(self._values)
         record['mjcf_file'] = path
         if not self._values['publish_model']:
             return record

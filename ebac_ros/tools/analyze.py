@@ -99,8 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='preset for nodes whose config topic the bag lacks (an explicit '
                              'choice, labelled "preset (user choice)"; default: none)')
     parser.add_argument('--model-node', default='joint_sim', metavar='NODE',
-                        help="the node whose ~/config record is the model: joint_sim "
-                             '(default, as the nodes\' model_node), mujoco_joint, dpm_monitor '
+                        help='the node whose ~/config record is the model: joint_sim '
+                             "(default, as the nodes' model_node), mujoco_joint, dpm_monitor "
                              '(its own plant.* copy) or its topic, e.g. /dpm_monitor/config')
     parser.add_argument('--band', type=float, default=0.02, help='settling band (0.02 = 2 %%)')
     parser.add_argument('--max-segment-s', type=float, default=10.0,

@@ -81,6 +81,21 @@ def parse_config(text: str) -> ConfigRecord:
                         parameters=dict(content['parameters']))
 
 
+def model_period_s(parameters: Mapping[str, Any]) -> Optional[float]:
+    """
+    Return the sample period a model record states, or None.
+
+    A plant's record (joint_sim, mujoco_joint) states it as ``period_s``; the monitor's
+    ``period_s`` is its publishing period (its record has ``pole_model``), so a monitor that
+    describes the model states none and the loop's own period is measured instead.
+    """
+    period_s = parameters.get('period_s')
+    if 'pole_model' in parameters or isinstance(period_s, bool) or \
+            not isinstance(period_s, (int, float)):
+        return None
+    return float(period_s)
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, (str, bool, int, float)) or value is None:
         return value

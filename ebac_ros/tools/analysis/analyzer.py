@@ -40,6 +40,8 @@ TOPICS = {
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
+
+
 def read_topics(model_node: str = MODEL_NODE) -> Tuple[str, ...]:
     """Return the topics read from a bag whose model comes from ``model_node``."""
     return tuple(TOPICS.values()) + tuple(config_topics(model_node))
@@ -794,8 +796,10 @@ class BagAnalyzer:
                     if last is not None else f'{out.last_stamp_s:.6f} s')
             add(f'{TOPICS["state"]}: the bag is cut off: nothing after sample time {when} '
                 'is known')
+
         def named(node: str) -> str:
             return config.model_node if node == MODEL_NODE else node
+
         for node in NODES:
             source = config.source(node)
             if source == MISSING:

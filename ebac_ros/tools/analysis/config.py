@@ -6,14 +6,10 @@ mapping: ``node``, ``sequence``, ``stamp_ns``, ``parameters``; transient-local) 
 again after every accepted change, with ``stamp_ns`` the sample time of the first sample the new
 configuration applies to (see :mod:`ebac_ros.wire.config`). A bag of any recorder (``ros2 bag
 record``, ``rosbags-convert``, a replay re-recorded) therefore describes itself. Nothing else is
-used: no MCAP metadata, no ``/parameter_events``, no preset unless the user names one.
-
-The model (``plant.*``, ``drive.*``) is a description like ``/robot_description``: it comes from
-one named node's record, ``model_node`` (default ``joint_sim``, the same default as the
-controller's and the monitor's ``model_node`` parameter): ``mujoco_joint`` for the MuJoCo plant,
-``dpm_monitor`` for a hardware bag whose only model is the monitor's own copy, or any node that
-publishes such a record. Its records fill the model slot (keyed ``MODEL_NODE``); missing model
-keys take joint_sim's embedded defaults, as the nodes' ``model_from_record`` does.
+used: no MCAP metadata, no ``/parameter_events``, no preset unless the user names one. The
+model (``plant.*``, ``drive.*``) is the record of one named node, ``model_node`` (default
+joint_sim, as the nodes' parameter; mujoco_joint, dpm_monitor, ...), filed in the model slot
+``MODEL_NODE``; keys it lacks are joint_sim's embedded defaults (``model_from_record``).
 """
 
 from dataclasses import dataclass, field
@@ -56,6 +52,8 @@ def config_topics(model_node: str = MODEL_NODE) -> Dict[str, str]:
     topics = {f'/{node}/config': node for node in (CONTROLLER_NODE, MONITOR_NODE)}
     topics[f'/{model_node}/config'] = model_node
     return topics
+
+
 #: Parameters of joint_sim that define the loop model.
 MODEL_KEYS = tuple(k for k in PARAMETERS[MODEL_NODE] if k.startswith(('plant.', 'drive.')))
 #: Parameters of the controller that define its gain law (listed with each segment).
