@@ -182,3 +182,53 @@ def test_the_ebac_on_the_mujoco_plant_with_the_model_from_its_description(ros_en
         assert doc[key] == pytest.approx(ref[key], rel=0.01), key
     assert abs(doc['overshoot_pct'] - ref['overshoot_pct']) <= 0.01
     assert doc['pole_check']['checked'] > 0 and doc['pole_check']['mismatches'] == 0
+
+
+def test_real_time_at_1khz_holds_the_last_finite_command(ros_env, tmp_path):
+    """Wall-clock stamps in order, every sample published or counted late, bad commands dropped."""
+    env = procutil.with_repo_path(ros_env)
+    context, node = procutil.driver_node(env, 'mujoco_rt_test')
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    states = []
+    pub = node.create_publisher(Float64MultiArray, '/effort_controller/commands', 100)
+    sends = {50: [0.2], 300: [float('nan')], 400: [0.1, 0.3]}
+
+    def on_state(msg):
+        states.append((conv.stamp_to_ns(msg.header.stamp), list(msg.name),
+                       list(msg.effort), list(msg.position)))
+        if len(states) in sends:
+            pub.publish(Float64MultiArray(data=sends[len(states)]))
+
+    node.create_subscription(JointState, '/joint_states', on_state, 1000)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    log = tmp_path / 'plant.log'
+    try:
+        with open(log, 'w') as out:
+            plant = procutil.start_process(_module(
+                'mujoco_joint', '-p', f'duration_s:={RUN_S}'), env, stdout=out,
+                stderr=subprocess.STDOUT)
+            ended = procutil.spin_until(executor, lambda: plant.poll() is not None, 120.0)
+            procutil.spin_for(executor, 0.5)
+        code = procutil.stop_process(plant)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert ended and code == 0
+    text = log.read_text()
+    done = re.search(r'done: (\d+) samples, (\d+) dropped commands, \d+ unsolicited, (\d+) '
+                     r'samples skipped', text)
+    assert done, text
+    samples, dropped, skipped = (int(g) for g in done.groups())
+    assert samples == int(round(RUN_S / 0.001)) and dropped == 2
+    assert len(states) + skipped == samples     # each sample published or counted as skipped
+    stamps = [s[0] for s in states]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    assert stamps[-1] - stamps[0] >= 0.9 * RUN_S * 1e9       # wall-clock stamps
+    assert all(s[1] == ['motor_joint', 'link_joint'] for s in states)
+    # From well after the first command on, the motor's effort is it: NaN and a wrong length
+    # were dropped, the last finite command held (ros2_control's hold, command_timeout_s 0).
+    assert {s[2][0] for s in states[350:]} == {0.2}
+    assert states[-1][3][1] > 0.01                 # the link turned under the held torque

@@ -180,9 +180,14 @@ class MujocoJointNode(Node):
             self._next_clock_ns = stamp_ns + int(
                 round(float(self.get_parameter('clock_period_s').value) * NS_PER_S))
 
-    def _duration_reached(self) -> bool:
+    def _end_index(self) -> Optional[int]:
+        """Return the sample at which the run ends (None: forever)."""
         duration = float(self._values['duration_s'])
-        return duration > 0.0 and self._plant.t_s >= duration - 0.5 * self._plant.period_s
+        return int(round(duration / self._plant.period_s)) if duration > 0.0 else None
+
+    def _duration_reached(self) -> bool:
+        end = self._end_index()
+        return end is not None and self._plant.step_index >= end
 
     def _wait_for_peers(self, executor: SingleThreadedExecutor) -> None:
         wanted = int(self._values['wait_for_subscribers'])
@@ -254,6 +259,9 @@ class MujocoJointNode(Node):
             timeout_s = float(self.get_parameter('command_timeout_s').value)
             if timeout_s > 0.0 and now_s - self._command_time_s > timeout_s:
                 self._command = [0.0] * len(self._joints)
+            end = self._end_index()
+            if end is not None:
+                due = min(due, end)     # a late wake-up at the end does not run past it
             if due - self._plant.step_index > 1:
                 self._skipped += due - self._plant.step_index - 1
             while self._plant.step_index < due:     # a late wake-up catches up, command held
