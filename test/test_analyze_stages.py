@@ -199,3 +199,29 @@ def test_relative_difference_matches_nearest_and_flags_counts():
     assert relative_difference(p[::-1], p) == 0.0
     assert relative_difference(p[:2], p) == math.inf
     assert relative_difference(p * (1 + 1e-7), p) == pytest.approx(1e-7)
+
+
+def test_the_model_comes_from_the_named_model_node():
+    physical = load_preset('physical')
+    description = {k: v for k, v in physical['joint_sim'].items()
+                   if k.startswith('plant.')}       # a description names only what it defines
+    description['drive.enabled'] = False
+    mujoco = pack_string(config_text('/mujoco_joint', 0, None, description))
+    # By default only joint_sim describes the model: another node's record is not taken.
+    default = ConfigTracker()
+    assert default.on_message(mujoco, None) is None and default.model() is None
+    tracker = ConfigTracker(model_node='mujoco_joint')
+    assert tracker.on_message(mujoco, None) is not None
+    assert tracker.source('joint_sim') == 'config topic'
+    model = tracker.model()
+    assert model is not None and model.drive is None
+    assert model.plant == build_model(physical['joint_sim']).plant
+    tracker.on_message(pack_string(config_text('/ebac_controller', 0, None,
+                                               physical['ebac_controller'])), None)
+    assert tracker.preset_name() == 'physical'    # the missing keys are the defaults
+    # The monitor as the description: its record is its own slot and the model's.
+    monitor = ConfigTracker(model_node='dpm_monitor')
+    monitor.on_message(pack_string(config_text('/dpm_monitor', 0, None,
+                                               physical['dpm_monitor'])), None)
+    assert monitor.pole_model() == 'realizable'
+    assert monitor.model().plant == model.plant

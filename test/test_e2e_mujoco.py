@@ -159,7 +159,7 @@ def test_the_ebac_on_the_mujoco_plant_with_the_model_from_its_description(ros_en
     assert stamps[0] == 0 and len(stamps) == int(round(RUN_S / 0.001))
     x3_diff = float(np.abs(x3 - run.x[:len(x3), 2]).max())
     print(f'\nMuJoCo loop vs simulate_sampled: max |x3| difference {x3_diff:.3g} rad')
-    assert x3_diff < 1e-3
+    assert x3_diff < 3e-4          # measured 6.4e-5 rad (docs/model.md)
 
     analyzed = subprocess.run(
         [sys.executable, '-m', 'ebac_ros.tools.analyze', str(bag), '--model-node',
