@@ -164,12 +164,13 @@ def test_the_ebac_on_the_mujoco_plant_with_the_model_from_its_description(ros_en
     analyzed = subprocess.run(
         [sys.executable, '-m', 'ebac_ros.tools.analyze', str(bag), '--model-node',
          'mujoco_joint', '--json', '--no-report', '--quiet'], capture_output=True, text=True,
-        env=env, timeout=300)
+        env=env, cwd=tmp_path, timeout=300)
     assert analyzed.returncode in (0, 1), analyzed.stderr
     doc = json.loads(analyzed.stdout)
     reproduced = subprocess.run(
         [sys.executable, '-m', 'ebac_ros.tools.reproduce', '--preset', 'physical', '--mode',
-         'sampled', '--json'], capture_output=True, text=True, env=env, timeout=300, check=True)
+         'sampled', '--json', '--figures', ''], capture_output=True, text=True, env=env,
+        cwd=tmp_path, timeout=300, check=True)
     ref = json.loads(reproduced.stdout)
     print(f'analysis: rise {doc["rise_time_s"]}, settling {doc["settling_time_s"]}, overshoot '
           f'{doc["overshoot_pct"]}; reproduce: rise {ref["rise_time_s"]}, settling '
