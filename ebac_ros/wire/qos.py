@@ -69,4 +69,6 @@ TOPIC_QOS = {
     '/joint_sim/config': CONFIG,
     '/ebac_controller/config': CONFIG,
     '/dpm_monitor/config': CONFIG,
+    # The MuJoCo plant's model description: recorded by default, so its bag describes itself.
+    '/mujoco_joint/config': CONFIG,
 }
