@@ -37,7 +37,7 @@ from ebac_ros.nodes.qos import (COMMAND_QOS, CONFIG_QOS, CONTROL_INPUT_QOS, DATA
                                 DIAGNOSTICS_QOS)
 from ebac_ros.preset import build_controller, build_profile, model_from_record, PARAMETERS
 from ebac_ros.wire import topics
-from ebac_ros.wire.config import config_topic, full_node_name, parse_config
+from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -331,10 +331,13 @@ class EbacController(TableParameters, Node):
             # The sampled judgement takes a matrix exponential per grid point, tens of ms that
             # would hold the loop thread (a 90 ms hold after a reset, open loop, was measured).
             return
+        if self._model is None:
+            self.get_logger().info(f'stability guard: model from {self._model_topic} '
+                                   f'({record.node or "?"}, plant.model '
+                                   f'{record.parameters.get("plant.model", "?")})')
         self._model = model
         self._model_record = record.parameters
-        period_s = record.parameters.get('period_s')
-        self._model_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
+        self._model_period_s = model_period_s(record.parameters)
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
         # Once per model, on the executor thread (before the run: joint_sim publishes its model
         # when it starts), not by the worker (its start).
@@ -602,6 +605,8 @@ class EbacController(TableParameters, Node):
                                   message=message, hardware_id='ebac_ros/ebac_controller')
         status.values = [
             KeyValue(key='samples', value=str(self._samples)),
+            KeyValue(key='model_source', value=self._model_topic if self._model is not None
+                     else f'pending ({self._model_topic})'),
             KeyValue(key='malformed_joint_states', value=str(self._malformed)),
             KeyValue(key='fixed_gain_fallbacks', value=str(self._fallbacks)),
             KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
