@@ -109,12 +109,22 @@
         <curve name="/ebac_controller/state/periodicity_s/position" color="#1ac938"/>
        </plot>
       </DockArea>
-      <DockArea name="Joint states dropped (a newer one was queued)">
-       <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
-        <limitY/>
-        <curve name="/ebac_controller/state/dropped_states/position" color="#1f77b4"/>
-       </plot>
-      </DockArea>
+      <DockSplitter orientation="-" count="2" sizes="0.500000;0.500000">
+       <DockArea name="Joint states dropped (a newer one was queued)">
+        <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+         <limitY/>
+         <curve name="/ebac_controller/state/dropped_states/position" color="#1f77b4"/>
+        </plot>
+       </DockArea>
+       <DockArea name="Round trip joint_sim sees (ms): p50, p99, max so far">
+        <plot mode="TimeSeries" style="Lines" flip_x="false" flip_y="false">
+         <limitY/>
+         <curve name="/diagnostics/ebac_ros/joint_sim/joint_sim: simulated joint/round_trip_p50_ms" color="#1f77b4"/>
+         <curve name="/diagnostics/ebac_ros/joint_sim/joint_sim: simulated joint/round_trip_p99_ms" color="#d62728"/>
+         <curve name="/diagnostics/ebac_ros/joint_sim/joint_sim: simulated joint/round_trip_max_ms" color="#1ac938"/>
+        </plot>
+       </DockArea>
+      </DockSplitter>
      </DockSplitter>
      <DockSplitter orientation="|" count="2" sizes="0.500000;0.500000">
       <DockArea name="Sampled loop: measured delay against the delay margin (samples)">
