@@ -14,7 +14,8 @@ from ebac_ros.core import (analyze_poles, EbacParams, JointSimulator, simulate_s
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.core.guard import find_unstable_point
 from ebac_ros.core.sampled import (_scan_margin, analyze_sampled, delay_margin,
-                                   delayed_closed_loop, frozen_zoh, sampled_spectral_radii)
+                                   delayed_closed_loop, frozen_zoh, measured_delay_samples,
+                                   sampled_spectral_radii)
 from ebac_ros.core.step_margin import settles, step_delay_margin
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
 import numpy as np
@@ -333,3 +334,13 @@ def test_continuous_guard_finding_text_is_unchanged(presets):
     if finding is not None:
         assert finding.period_s is None and finding.pole_z is None
         assert finding.describe().startswith('at e = ') and 'z = ' not in finding.describe()
+
+
+def test_the_measured_delay_is_the_p99_state_age_in_whole_periods():
+    ages = [0.0004] * 990 + [0.0031] * 10          # p99 is the first of the ten late ones
+    assert measured_delay_samples(ages, 1e-3) == 3
+    assert measured_delay_samples(ages[:991], 1e-3) == 0
+    assert measured_delay_samples([0.002, math.nan], 1e-3) == 2   # NaN ages are left out
+    assert measured_delay_samples([], 1e-3) == 0
+    assert measured_delay_samples([], 1e-3, floor_s=0.0105) == 10
+    assert measured_delay_samples([0.003], 1e-3) == 3               # exactly 3 periods

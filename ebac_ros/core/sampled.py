@@ -16,7 +16,7 @@ continuous frozen poles of :mod:`ebac_ros.core.poles`); d = 0 is the lockstep lo
 import cmath
 from dataclasses import dataclass
 import math
-from typing import List, Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 from ebac_ros.core.errors import EbacValueError, require_positive
 from ebac_ros.core.loop import LoopModel
@@ -46,6 +46,22 @@ def require_delay(name: str, value: int) -> int:
     if number != value or number < 0:
         raise EbacValueError(name, f'must be an integer >= 0, got {value!r}')
     return number
+
+
+def measured_delay_samples(ages_s: Sequence[float], period_s: float,
+                           floor_s: float = 0.0) -> int:
+    """
+    Return the command delay d of a loop from its state ages: their p99, in whole periods.
+
+    ``ages_s`` are the ages of the states the commands answered (the controller's
+    ``state_age_s``; NaN ones are left out), ``floor_s`` a delay assumed at least (the guard's
+    configured worst case). A state d periods and a fraction old is answered by the command
+    of sample k + d (the fraction is within the hold): d = floor(p99 / T).
+    """
+    ages = sorted(a for a in ages_s if a == a)
+    p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
+    delay_s = max(p99, float(floor_s))
+    return max(0, int(math.floor(delay_s / require_positive('period_s', period_s) + 1e-9)))
 
 
 def frozen_zoh(model: LoopModel, psi_value: float,

@@ -26,7 +26,7 @@ from ebac_ros.core.poles import dominant_pair_of
 from ebac_ros.wire import cdr
 from ebac_ros.wire.topics import (  # noqa: F401  (also the names users of this module know)
     DOMINANT_NAMES, JOINT_NAMES, LINK_JOINT, MOTOR_JOINT, STATE_FULL_NAMES, STATE_NAMES,
-    STATE_RECORD_NAMES)
+    STATE_RECORD_NAMES, STATE_STATS_NAMES)
 from geometry_msgs.msg import Point
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -390,13 +390,15 @@ _MARKED = STATE_LAYOUT.pack(0, (0.0,) * len(STATE_RECORD_NAMES) + (_MARKER,) * l
 STATE_RECORD_BYTES = len(_MARKED)
 #: Byte offset of its first statistic, ``state_age_s`` (:func:`state_age_s`).
 STATE_AGE_OFFSET = _MARKED.find(struct.pack('<d', _MARKER))
+#: Byte offset of ``dropped_states``: the statistics are consecutive doubles.
+STATE_DROPPED_OFFSET = STATE_AGE_OFFSET + 8 * STATE_STATS_NAMES.index('dropped_states')
 
 
 def state_dropped(data: bytes) -> float:
     """Return the ``dropped_states`` of a serialized ``~/state`` record (NaN: another layout)."""
     if len(data) != STATE_RECORD_BYTES or not data[1] & 1:
         return math.nan
-    return float(struct.unpack_from('<d', data, STATE_AGE_OFFSET + 24)[0])
+    return float(struct.unpack_from('<d', data, STATE_DROPPED_OFFSET)[0])
 
 
 def state_age_s(data: bytes) -> float:

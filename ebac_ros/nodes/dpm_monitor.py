@@ -28,7 +28,7 @@ from ebac_ros.core.errors import EbacError
 from ebac_ros.core.plant import psi as psi_of
 from ebac_ros.core.poles import is_reported
 from ebac_ros.core.sampled import (analyze_sampled, DELAY_MARGIN_CAP, frozen_zoh,
-                                   SampledPoleReport)
+                                   measured_delay_samples, SampledPoleReport)
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import run_node, shutdown_safe
@@ -434,11 +434,7 @@ class DpmMonitor(TableParameters, Node):
 
     def measured_delay_samples(self, period_s: float) -> int:
         """Return the command delay measured: p99 of the window's state ages, whole periods."""
-        if not self._ages:
-            return 0
-        ages = sorted(self._ages)
-        p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))]
-        return max(0, int(math.floor(p99 / period_s + 1e-9)))
+        return measured_delay_samples(self._ages, period_s)
 
     def _sampled_report(self, stamp_ns: int, k_p: float, k_v: float,
                         x3: float) -> Optional[SampledPoleReport]:

@@ -27,6 +27,7 @@ from ebac_ros.core import EbacParams, evaluate_sample_or_fixed, LoopModel, StepP
 from ebac_ros.core.errors import EbacError, EbacValueError
 from ebac_ros.core.guard import find_unstable_point, GuardFinding
 from ebac_ros.core.reference import RunReference
+from ebac_ros.core.sampled import measured_delay_samples
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
 from ebac_ros.nodes.guard_worker import GuardWorker
@@ -303,10 +304,8 @@ class EbacController(TableParameters, Node):
             period_s = periods[len(periods) // 2] if len(periods) >= 10 else None
         if period_s is None:
             return None, 0
-        ages = sorted(a for a, _ in recent if a == a)
-        p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
-        delay_s = max(p99, float(values['guard_delay_s']))
-        return period_s, max(0, int(math.floor(delay_s / period_s + 1e-9)))
+        return period_s, measured_delay_samples([a for a, _ in recent], period_s,
+                                                float(values['guard_delay_s']))
 
     def destroy_node(self) -> None:
         """Stop the parameter thread; let readers acknowledge the last commands and states."""
