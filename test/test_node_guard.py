@@ -14,11 +14,16 @@ import time
 
 import control
 from ebac_ros.core import evaluate
+from ebac_ros.nodes.qos import CONFIG_QOS
 from ebac_ros.preset import build_controller, build_model, defaults
+from ebac_ros.wire.config import parse_config
 import numpy as np
 import pytest
+from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_parameter_events
+from std_msgs.msg import String
 from test_node_controller import Harness
 
 pytestmark = pytest.mark.node
@@ -184,3 +189,40 @@ def test_sets_are_judged_by_a_worker_process_that_ends_with_the_node(context):
     while os.path.exists(f'/proc/{pid}') and time.monotonic() < end:
         time.sleep(0.05)
     assert not os.path.exists(f'/proc/{pid}'), 'the worker outlived the node'
+
+
+def test_a_set_parameters_call_with_two_safe_gains_is_one_change_and_one_record(guarded):
+    """Judged whole and applied whole: no sample sees one gain without the other."""
+    h, services = guarded
+    records, events = [], []
+    h.probe.create_subscription(String, '/ebac_controller/config', records.append, CONFIG_QOS)
+    h.probe.create_subscription(ParameterEvent, '/parameter_events', events.append,
+                                qos_profile_parameter_events)
+    assert h.spin_until(lambda: len(records) >= 1)
+    h.spin_for(0.3)
+    events.clear()
+    k_pf, k_vf = 60.0, 5.0
+    assert stable_over_range(k_pf, k_vf)
+    results = services.set_parameters(k_pf=k_pf, k_vf=k_vf)
+    assert [r.successful for r in results] == [True, True]
+    # One change of the node's parameters (rclpy's per-parameter path would make two).
+    assert h.spin_until(lambda: events)
+    h.spin_for(0.3)
+    changed_names = [[p.name for p in e.changed_parameters] for e in events
+                     if e.node == '/ebac_controller']
+    assert changed_names == [['k_pf', 'k_vf']], changed_names
+    h.sample(1_000_000, 0.004, 0.1)        # a change's record names the first sample it is in
+    h.spin_for(0.3)
+    assert len(records) == 2, [r.data for r in records]
+    assert parse_config(records[-1].data).stamp_ns == 1_000_000
+    changed = parse_config(records[-1].data)
+    assert (changed.parameters['k_pf'], changed.parameters['k_vf']) == (k_pf, k_vf)
+    assert gains(h)['k_pf'] == k_pf and gains(h)['k_vf'] == k_vf
+    # One with an invalid value is set parameter by parameter, as rclpy does: the valid one
+    # is applied, the other refused with its reason.
+    before = len(records)
+    first, second = services.set_parameters(k_pf=65.0, k_vf=-1.0)
+    assert first.successful and not second.successful and second.reason
+    h.sample(2_000_000, 0.004, 0.1)
+    h.spin_for(0.3)
+    assert len(records) == before + 1 and gains(h)['k_vf'] == k_vf

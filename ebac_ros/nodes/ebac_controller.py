@@ -41,6 +41,7 @@ from ebac_ros.wire import topics
 from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -235,7 +236,9 @@ class EbacController(TableParameters, Node):
 
         rclpy's service sets the parameters of a request one by one, so two gains that are each
         safe but unstable together would get the first accepted. The guard judges the request
-        as a whole first and refuses all of it, or lets the per-parameter sets run unjudged.
+        as a whole first and refuses all of it; a request it accepts whose every parameter is
+        valid is then applied at once (one change of the loop's configuration, one ``~/config``
+        record), else parameter by parameter, unjudged, as rclpy does.
         """
         service = self._parameter_thread.service('set_parameters')
         per_parameter = service.callback
@@ -256,6 +259,14 @@ class EbacController(TableParameters, Node):
             return response
         self._request_judged = True
         try:
+            if len(valid) == len(params):
+                try:
+                    whole = self.set_parameters_atomically(params)
+                except (ParameterException, TypeError, ValueError):
+                    whole = SetParametersResult(successful=False)
+                if whole.successful:
+                    response.results = [SetParametersResult(successful=True) for _ in params]
+                    return response
             return per_parameter(request, response)
         finally:
             self._request_judged = False
