@@ -193,6 +193,11 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                       '~/poles and ~/dominant each have this many matched '
                                       'readers, at most 5 s of wall time (0 = at once)',
                                       0, 1000, read_only=True),
+        'end_with_run': ParamSpec(False, 'End once the loop has ended (no publisher of '
+                                  'joint_states left) and every queued record is answered and '
+                                  'acknowledged by the readers: a session with a duration '
+                                  'sets it, so nothing stops the monitor with records queued',
+                                  read_only=True),
         **_MODEL,
     },
 }

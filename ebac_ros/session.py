@@ -24,6 +24,10 @@ LOOPS = ('composed', 'separate')
 LOCKSTEP_DEFAULT_DURATION_S = 10.0
 #: Started first to last: joint_sim last, and it waits for the others (see its docstring).
 NODE_ORDER = ('ebac_controller', 'dpm_monitor', 'mcap_recorder', 'joint_sim')
+#: With a duration, the nodes that end by themselves after the loop, in the order they end
+#: (``end_with_run``): the monitor once it has answered every record, then the recorder once
+#: the monitor's last reports are written. The last one present ends the session.
+DRAIN_ORDER = ('dpm_monitor', 'mcap_recorder')
 #: The executable that hosts several nodes, and which.
 HOSTS = {'ebac_loop': ('joint_sim', 'ebac_controller')}
 #: joint_sim's ``start_delay_s`` after the start gate. The gate counts subscriptions in the
@@ -58,6 +62,21 @@ class SessionPlan:
     record: bool
     params_files: Tuple[Path, ...]
     nodes: Tuple[NodePlan, ...]
+
+    @property
+    def last_process(self) -> str:
+        """
+        Return the process whose exit ends the session.
+
+        With a duration, the last of DRAIN_ORDER that the plan runs (it ends only after the
+        others have drained); forever, the loop's process.
+        """
+        names = [p.name for p in self.nodes]
+        if self.duration_s > 0.0:
+            for name in reversed(DRAIN_ORDER):
+                if name in names:
+                    return name
+        return next(p.name for p in self.nodes if 'joint_sim' in p.nodes)
 
     def node(self, name: str) -> Dict[str, Any]:
         """Return the parameters of ROS node ``name`` (``KeyError`` when there is none)."""
@@ -216,6 +235,10 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
             # In lockstep they follow /clock: the controller's staleness and every stamp of
             # their diagnostics are sim time, like joint_sim's and the monitor's.
             params = {'use_sim_time': lockstep}
+        if name in ('dpm_monitor', 'mcap_recorder') and duration > 0.0:
+            # They end by themselves once the loop has ended and they have drained: the
+            # launch and the demo wait for that instead of signalling a node with data queued.
+            params['end_with_run'] = True
         if name == 'mcap_recorder' and output_dir:
             params['output_dir'] = str(output_dir)
         if pinning is not None:

@@ -14,8 +14,9 @@ time, 10 s in lockstep), ``params_file`` (loaded after the preset), ``record`` a
 ``output_dir`` (the recorder's folder), ``loop`` (``composed``: joint_sim and ebac_controller in
 one process, ``ebac_loop``; ``separate``: a process each). They are checked before any node starts
 (:func:`ebac_ros.session.plan_session`); the node list and parameters come from that plan.
-joint_sim starts its first sample once the others are connected, and the launch ends when
-joint_sim does (its duration reached).
+joint_sim starts its first sample once the others are connected. With a duration the monitor
+ends once it has answered every record of the run and the recorder once it has written the
+monitor's last reports; the launch ends with the last of them (forever: with joint_sim).
 """
 
 import os
@@ -64,10 +65,13 @@ def _launch_nodes(context):
             parameters=params_files + [stream.name],
             # A name would rename every node of a composed process: only for single ones.
             **({'name': node_plan.name} if single else {}))
-    loop_process = next(p.name for p in plan.nodes if 'joint_sim' in p.nodes)
+    # With a duration the monitor and the recorder end by themselves once drained (their
+    # end_with_run): the launch ends when the last of them has, so no node holding data is
+    # signalled; forever, it ends with joint_sim (or Ctrl-C).
+    last = plan.last_process
     end_with_the_run = RegisterEventHandler(OnProcessExit(
-        target_action=nodes[loop_process],
-        on_exit=[EmitEvent(event=Shutdown(reason='joint_sim finished its run'))]))
+        target_action=nodes[last],
+        on_exit=[EmitEvent(event=Shutdown(reason=f'{last} ended after the run'))]))
     return list(nodes.values()) + [end_with_the_run]
 
 

@@ -116,14 +116,26 @@ def test_starts_the_plan_of_the_session(launch, values):
         Path(overrides).unlink()
 
 
-def test_the_launch_ends_with_joint_sims_run(launch):
+@pytest.mark.parametrize('values, last', [
+    ({'mode': 'lockstep'}, 'mcap_recorder'),
+    ({'mode': 'lockstep', 'record': 'false'}, 'dpm_monitor'),
+    ({'mode': 'realtime', 'duration_s': '20', 'loop': 'separate'}, 'mcap_recorder'),
+    ({'mode': 'realtime'}, 'ebac_loop')])
+def test_the_launch_ends_when_the_last_node_has_drained(launch, values, last):
+    # With a duration the monitor and the recorder end by themselves after the run (their
+    # end_with_run) and the launch ends with the last of them; forever, with joint_sim.
     _declared, run, kinds = launch
-    nodes, actions, _created = run(mode='lockstep')
+    nodes, actions, _created = run(**values)
     handler = next(a for a in actions if isinstance(a, kinds['RegisterEventHandler']))
     on_exit = handler.args[0]
     assert on_exit.kwargs['target_action'] is next(
-        n for n in nodes if n.kwargs['executable'] == 'ebac_loop')
+        n for n in nodes if n.kwargs['executable'] == last)
     assert isinstance(on_exit.kwargs['on_exit'][0].kwargs['event'], kinds['Shutdown'])
+    forever = values.get('mode') == 'realtime' and not values.get('duration_s')
+    plan = plan_session(**values)
+    for name in ('dpm_monitor', 'mcap_recorder'):
+        if any(name in p.nodes for p in plan.nodes):
+            assert plan.node(name).get('end_with_run', False) is (not forever), name
 
 
 @pytest.mark.parametrize('values, word', [

@@ -11,7 +11,8 @@ measured from the records' ``state_age_s``, with its delay margin); it publishes
 node's subscription that no executor spins; records lost to a full queue are counted. Reports
 are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
 ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
-``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``.
+``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``. With
+``end_with_run`` it ends by itself once the loop has left and every record is answered.
 """
 
 
@@ -30,7 +31,7 @@ from ebac_ros.core.poles import is_reported
 from ebac_ros.core.sampled import analyze_sampled, frozen_zoh, SampledPoleReport
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.entry import run_node, shutdown_safe
+from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
 from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
                                 MONITOR_INPUT_QOS)
@@ -57,6 +58,11 @@ PENDING_LIMIT = 10000
 DIAGNOSTICS_PERIOD_S = 1.0
 #: Most records one input batch takes, so that the executor serves services in between.
 BATCH_LIMIT = 2000
+#: With ``end_with_run``: wall time the input queue must stay empty after the loop has left
+#: the graph before the monitor ends (a record still in flight arrives within it).
+END_SETTLE_S = 0.5
+#: Wall time the end waits for the readers to acknowledge the last reports.
+END_FLUSH_TIMEOUT_S = 5.0
 #: Least wall time between two warnings of lost records.
 LOST_WARN_PERIOD_S = 10.0
 #: Longest wall time the first report waits for ``wait_for_readers`` (the queue holds 10 s).
@@ -150,6 +156,13 @@ class DpmMonitor(TableParameters, Node):
         self._margin_samples = math.nan
         self._margin_at: Optional[Tuple[int, float, float]] = None   # (stamp, k_p, k_v)
         self._last_sampled: Optional[SampledPoleReport] = None
+        self._taken = 0
+        # end_with_run: the loop's joint states topic, whether its publisher was seen, and
+        # since when (monotonic s) it is gone with the input queue empty.
+        self._loop_topic = self.resolve_topic_name(topics.JOINT_STATES.lstrip('/'))
+        self._loop_seen = False
+        self._idle_since_s: Optional[float] = None
+        self.ended = False
         self._input_timer = self._make_input_timer()
         # The batch loop tests a flag, not Context.ok(), which takes a lock each time.
         self._running = True
@@ -287,8 +300,10 @@ class DpmMonitor(TableParameters, Node):
                     return                     # shutting down: what is queued stays there
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
-                    return
+                    break
                 data, info = taken
+                self._taken += 1
+                self._idle_since_s = None
                 self._last_input_s = time.monotonic()
                 age_s = conv.state_age_s(data)
                 if age_s == age_s:
@@ -301,6 +316,41 @@ class DpmMonitor(TableParameters, Node):
                         self._warn_lost()
                     self._last_sequence = sequence
                 self._on_controller_state_raw(data)
+            else:
+                return                         # a full batch: more may be queued
+        if self._values['end_with_run']:
+            self._end_when_drained()
+
+    def _end_when_drained(self) -> None:
+        """
+        End the node once the loop has left and every record it sent is answered.
+
+        The loop is gone when ``joint_states`` has no publisher left (after one was seen); the
+        records are all answered when the input queue stayed empty for END_SETTLE_S after
+        that. The last reports are acknowledged by the readers (the recorder) before the
+        context shuts down, so a launch that waits for this exit loses none of them.
+        """
+        publishers = self.count_publishers(self._loop_topic)
+        if publishers:
+            self._loop_seen = True
+            self._idle_since_s = None
+            return
+        if not self._loop_seen:
+            return
+        now_s = time.monotonic()
+        if self._idle_since_s is None:
+            self._idle_since_s = now_s
+            return
+        if now_s - self._idle_since_s < END_SETTLE_S:
+            return
+        self.ended = True
+        self._publish_diagnostic(ended=True)
+        self.get_logger().info(f'the loop has ended: {self._taken} records taken, '
+                               f'{self._published} reports published, {self._lost} lost')
+        flush_publishers(self, [self._poles_pub, self._dominant_pub, self._sampled_pub,
+                                self._diagnostics_pub], END_FLUSH_TIMEOUT_S)
+        self._running = False
+        rclpy.try_shutdown(context=self.context)
 
     def _warn_lost(self) -> None:
         self._last_problem = f'{self._lost} controller records lost (input queue overflowed)'
@@ -435,11 +485,14 @@ class DpmMonitor(TableParameters, Node):
             return 0.0
         return time.monotonic() - self._last_input_s
 
-    def _publish_diagnostic(self) -> None:
+    def _publish_diagnostic(self, ended: bool = False) -> None:
         report = self._last_report
         level = self._level
         silence_s = self._input_silence_s()
-        if silence_s > float(self._values['input_timeout_s']):
+        if ended:
+            message = (f'the loop has ended: {self._taken} controller records taken, '
+                       f'{self._published} reports published, {self._lost} records lost')
+        elif silence_s > float(self._values['input_timeout_s']):
             # The last poles describe a loop that is not heard from: say so, not 'stable'.
             level = DiagnosticStatus.STALE
             message = (f'no controller record for {silence_s:.1f} s (input_timeout_s '
@@ -467,6 +520,8 @@ class DpmMonitor(TableParameters, Node):
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),
             KeyValue(key='lost_controller_records', value=str(self._lost)),
+            KeyValue(key='records_taken', value=str(self._taken)),
+            KeyValue(key='ended', value='true' if ended else 'false'),
             KeyValue(key='model_source', value=self._model_source or 'pending'),
             KeyValue(key='controller_node', value=self._controller_node),
             KeyValue(key='pole_model', value=str(self._values['pole_model'])),

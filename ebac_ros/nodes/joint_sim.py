@@ -417,6 +417,10 @@ class JointSim(TableParameters, Node):
                 self._run_realtime(executor)
             self._loop_end_s = time.monotonic()
             if self._running:
+                # The run's counts as the last word on /diagnostics (the analysis and the demo
+                # compare a bag's joint states with them), acknowledged like the samples.
+                self._publish_diagnostic(DiagnosticStatus.OK, 'run ended: duration reached')
+                flush_publishers(self, [self._diagnostics_pub])
                 self._flush()
         finally:
             if self._loop_end_s < self._loop_start_s:     # ended by a signal

@@ -11,7 +11,9 @@ recorded transient-local when every publisher offers it, so a bag describes itse
 Log times are reception times on the system clock, also under ``use_sim_time``; chunks close
 at ``chunk_size_bytes`` and at least every ``flush_period_s``, so after a SIGKILL every chunk
 finished before is recoverable (``ebac_recover_bag``). On SIGINT or SIGTERM (once or twice) the
-queued messages are written, then the summary, and the file is closed. Details: docs/bag.md.
+queued messages are written, then the summary, and the file is closed. With ``end_with_run``
+it closes the bag and ends by itself once the loop and the monitor have left the graph and
+their last messages are written. Details: docs/bag.md.
 """
 
 import os
@@ -45,6 +47,11 @@ TAKE_PERIOD_S = 0.005
 TAKE_LIMIT = 20_000
 #: Messages drained from the subscriptions at shutdown (a bound, should a publisher go on).
 SHUTDOWN_DRAIN_LIMIT = 1_000_000
+#: With ``end_with_run``: the topics whose publishers must all have left (after one was seen
+#: on the first): the loop, then the monitor, which ends only once it has answered the loop.
+END_TOPICS = (topics.JOINT_STATES, topics.POLES, topics.DOMINANT)
+#: Wall time the recorded topics must stay quiet after those have left before the bag closes.
+END_SETTLE_S = 0.5
 
 
 class McapRecorder(Node):
@@ -75,6 +82,10 @@ class McapRecorder(Node):
         self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
             description='period of the graph look-up for new topics',
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        self.declare_parameter('end_with_run', False, ParameterDescriptor(
+            description='close the bag and end once the loop (joint_states) and the monitor '
+                        '(~/poles, ~/dominant) have left the graph and their last messages are '
+                        'written: a session with a duration sets it', **read_only))
         self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
             description='close the open chunk at least this often (0 = only by size); bounds '
                         'what a SIGKILL loses',
@@ -129,6 +140,13 @@ class McapRecorder(Node):
             1.0, shutdown_safe(self, self._publish_diagnostics), clock=self._steady)
         self._take_timer = self.create_timer(TAKE_PERIOD_S, shutdown_safe(self, self._take),
                                              clock=self._steady)
+        self._end_with_run = bool(self.get_parameter('end_with_run').value)
+        self._loop_seen = False
+        self._quiet_since_s: Optional[float] = None
+        self.ended = False
+        if self._end_with_run:
+            self._end_timer = self.create_timer(
+                0.1, shutdown_safe(self, self._end_when_drained), clock=self._steady)
         self._flush_timer = None
         self._set_flush_timer(float(self.get_parameter('flush_period_s').value))
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -208,8 +226,36 @@ class McapRecorder(Node):
 
     def _take(self) -> None:
         writer = self._writer
-        if writer is not None:
-            self._drain(writer, TAKE_LIMIT)
+        if writer is not None and self._drain(writer, TAKE_LIMIT):
+            self._quiet_since_s = None
+
+    def _end_when_drained(self) -> None:
+        """
+        Close the bag and end once the run's publishers have left and their data is written.
+
+        The loop has ended when ``/joint_states`` has no publisher left (after one was seen),
+        the monitor when ``~/poles`` and ``~/dominant`` have none (it leaves only after its
+        last report is acknowledged, ``end_with_run`` of dpm_monitor); then nothing recorded may
+        arrive for END_SETTLE_S before the bag is closed.
+        """
+        if self._writer is None:
+            return
+        counts = [self.count_publishers(topic) for topic in END_TOPICS]
+        if counts[0]:
+            self._loop_seen = True
+        if not self._loop_seen or any(counts):
+            self._quiet_since_s = None
+            return
+        now_s = time.monotonic()
+        if self._quiet_since_s is None:
+            self._quiet_since_s = now_s
+            return
+        if now_s - self._quiet_since_s < END_SETTLE_S:
+            return
+        self.ended = True
+        self.get_logger().info('the loop and the monitor have ended: closing the bag')
+        self.close()
+        rclpy.try_shutdown(context=self.context)
 
     def _drain(self, writer: BagWriter, limit: int) -> int:
         """

@@ -2,10 +2,13 @@
 ``ebac_demo``: the paper's experiment on the live ROS 2 nodes, with the reproduction table.
 
 It runs the launch file's session (:func:`ebac_ros.session.plan_session`, lockstep, 1 s or
-``--duration``) on a free ROS_DOMAIN_ID, collects what the nodes publish, stops every process by
-pid and prints ``ebac_reproduce --mode sampled``'s table from the published data: step metrics
-from the controller state's y, the monitor's poles at t = 0 and 0.5 s. ``--params-file`` loads
-a file after the preset (e.g. ``ebac_tune --out``'s gains; run as long as the tuner did).
+``--duration``) on a free ROS_DOMAIN_ID, collects what the nodes publish, waits for the monitor
+and the recorder to end by themselves once drained, stops the rest by pid and prints
+``ebac_reproduce --mode sampled``'s table from the published data: step metrics from the
+controller state's y, the monitor's poles at t = 0 and 0.5 s. It exits 1 when the bag holds
+fewer joint states, controller states or pole reports than the run produced.
+``--params-file`` loads a file after the preset (e.g. ``ebac_tune --out``'s gains; run as long
+as the tuner did).
 
 Examples
 --------
@@ -34,8 +37,9 @@ DURATION_S = 1.0
 POLE_TIMES_S = (0.0, 0.5)
 RUN_TIMEOUT_S = 120.0
 LAST_MESSAGES_S = 15.0
-#: Wall time the recorder may take to write its queued messages before it is stopped.
-RECORDER_DRAIN_S = 15.0
+#: Wall time the monitor and then the recorder may each take, after the loop has ended, to
+#: drain and end by themselves (their ``end_with_run``) before they are stopped.
+DRAIN_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 DOMAIN_PROBE_S = 1.0
 
@@ -80,10 +84,10 @@ class Collector:
         self._pending = dict(self.TOPICS)
         self._make_sub = lambda key, topic: self.node.create_subscription(
             JointState, topic, self.raw[key].append, DATA_QOS, raw=True)
-        # The recorder reports what it has written on /diagnostics: the demo stops it only
-        # once its counts show every sample (a stop with messages still queued loses them).
+        # What the nodes say they produced (their last /diagnostics): the bag must hold it.
         from diagnostic_msgs.msg import DiagnosticArray
         self.recorder_counts: Dict[str, int] = {}
+        self.produced: Dict[str, Dict[str, str]] = {}
         self._subs.append(self.node.create_subscription(
             DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 100))
         self.executor = make_executor(self.context)
@@ -91,6 +95,9 @@ class Collector:
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
+            node = status.name.split(':', 1)[0]
+            if node in ('joint_sim', 'dpm_monitor', 'ebac_controller'):
+                self.produced[node] = {kv.key: kv.value for kv in status.values}
             if 'mcap_recorder' not in status.name:
                 continue
             for kv in status.values:
@@ -196,16 +203,69 @@ def _tail(path: Path, lines: int = 15) -> str:
         return ''
 
 
-def _wait_recorded(collector: Collector, samples: int) -> None:
-    """Spin until the recorder reports every sample of the run written (or a timeout)."""
-    wanted = (topics.JOINT_STATES, topics.CONTROLLER_STATE, topics.COMMANDS)
-    end = time.monotonic() + RECORDER_DRAIN_S
-    while time.monotonic() < end:
-        if all(collector.recorder_counts.get(t, 0) >= samples for t in wanted):
-            return
-        collector.spin_for(0.1)
-    _log('the recorder did not report every sample within '
-         f'{RECORDER_DRAIN_S:g} s: {collector.recorder_counts}')
+def wait_drained(collector: Collector, procs: Dict[str, subprocess.Popen],
+                 timeout_s: float = DRAIN_TIMEOUT_S) -> List[str]:
+    """
+    Wait for the monitor, then the recorder, to end by themselves after the loop ended.
+
+    They end once drained (``end_with_run``: the monitor when it has answered every record,
+    the recorder when the monitor's last reports are written); the demo signals neither while
+    it holds data. Returns the problems: a node that did not end within ``timeout_s`` (it is
+    then stopped, and what it held is lost) or ended with an error.
+    """
+    from ebac_ros.session import DRAIN_ORDER
+
+    problems = []
+    for name in DRAIN_ORDER:
+        proc = procs.get(name)
+        if proc is None:
+            continue
+        end = time.monotonic() + timeout_s
+        while proc.poll() is None and time.monotonic() < end:
+            collector.spin_for(0.05)
+        if proc.poll() is None:
+            problems.append(f'{name} did not end by itself within {timeout_s:g} s of the run '
+                            'ending (not drained): stopped, the bag may be incomplete')
+            stop_process(proc)
+        elif proc.returncode != 0:
+            problems.append(f'{name} exited with code {proc.returncode}')
+    collector.spin_for(0.1)
+    return problems
+
+
+def produced_counts(collector: Collector, samples: int) -> Dict[str, int]:
+    """
+    Return {topic: messages the run produced}, from the nodes' own last counts.
+
+    joint_sim's ``samples`` (its last /diagnostics, sent at the run's end), the controller
+    states the demo received (one per sample in lockstep, at least ``samples``), and the
+    monitor's ``published`` reports (its last /diagnostics, sent when it ended), else the
+    reports the demo received.
+    """
+    def count(node: str, key: str, fallback: int) -> int:
+        try:
+            return max(int(collector.produced.get(node, {})[key]), fallback)
+        except (KeyError, ValueError):
+            return fallback
+
+    states = len({_stamp_ns(d) for d in collector.raw['state']})
+    poles = len(collector.raw['poles'])
+    return {topics.JOINT_STATES: count('joint_sim', 'samples', samples),
+            topics.CONTROLLER_STATE: max(states, samples),
+            topics.POLES: count('dpm_monitor', 'published', poles),
+            topics.DOMINANT: count('dpm_monitor', 'published', len(collector.raw['dominant']))}
+
+
+def bag_shortfalls(bag_path: Path, produced: Dict[str, int]) -> List[str]:
+    """Return one line per topic of which the bag holds fewer messages than ``produced``."""
+    from ebac_ros.bag import message_counts
+
+    try:
+        counts = message_counts(bag_path)
+    except (OSError, ValueError) as err:
+        return [f'the bag {bag_path} cannot be read: {err}']
+    return [f'the bag holds {counts.get(topic, 0)} of the {n} messages on {topic} the run '
+            'produced' for topic, n in produced.items() if counts.get(topic, 0) < n]
 
 
 def _complete(collector: Collector, samples: int) -> bool:
@@ -352,13 +412,12 @@ def run_demo(args: argparse.Namespace) -> int:
         while time.monotonic() < end and not _complete(collector, samples):
             collector.spin_for(0.05)
         collector.spin_for(0.2)
-        if record:
-            _wait_recorded(collector, samples)
+        drain_problems = wait_drained(collector, procs)
     except BaseException:
         ok = False
         raise
     finally:
-        _log('stopping nodes')
+        _log('stopping the nodes still running')
         for name in reversed(list(procs)):
             code = stop_process(procs[name])
             if code not in (0, None, -signal.SIGINT) and name != loop_name and ok:
@@ -378,8 +437,14 @@ def run_demo(args: argparse.Namespace) -> int:
         monitor_log = log_dir / 'dpm_monitor.log'
         raise RuntimeError(f'{err}; the monitor log ({monitor_log}) ends:\n'
                            f'{_tail(monitor_log)}') from err
+    produced = produced_counts(collector, samples)
+    incomplete = list(drain_problems)
+    if bag_path is not None:
+        incomplete += bag_shortfalls(bag_path, produced)
     for problem in problems:
         _log(f'warning: {problem}')
+    for problem in incomplete:
+        _log(f'incomplete: {problem}')
     if args.json:
         print(result.to_json())
     else:
@@ -392,7 +457,7 @@ def run_demo(args: argparse.Namespace) -> int:
             _log(f'bag: {bag_path}')
         else:
             print(f'\nbag: {bag_path}')
-    return 1 if problems else 0
+    return 1 if problems or incomplete else 0
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
