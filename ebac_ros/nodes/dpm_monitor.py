@@ -11,8 +11,7 @@ measured from the records' ``state_age_s``, with its delay margin); it publishes
 node's subscription that no executor spins; records lost to a full queue are counted. Reports
 are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
 ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
-``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``. With
-``end_with_run`` it ends by itself once the loop has left and every record is answered.
+``MODEL_FETCH_TIMEOUT_S``; records wait for the model and ``wait_for_readers``; ``end_with_run``.
 """
 
 

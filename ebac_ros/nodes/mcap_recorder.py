@@ -4,16 +4,14 @@ Record topics into a rosbag2-compatible MCAP bag: node ``/mcap_recorder``.
 The recorder subscribes to each requested topic once it appears in the graph, with the type its
 publishers use, a QoS that matches every offer (reliable only when all publishers are, as
 rosbag2 adapts) and ``raw=True``, on a hidden node that a timer drains every ``TAKE_PERIOD_S``
-(no wake-up per message), so the CDR bytes are written exactly as received; the offered
-QoS and the type hash go into the channel metadata. The nodes' latched ``~/config`` topics are
-recorded transient-local when every publisher offers it, so a bag describes itself.
+(no wake-up per message), so the CDR bytes are written exactly as received, with the offered
+QoS and the type hash; latched ``~/config`` topics are recorded transient-local.
 
 Log times are reception times on the system clock, also under ``use_sim_time``; chunks close
 at ``chunk_size_bytes`` and at least every ``flush_period_s``, so after a SIGKILL every chunk
 finished before is recoverable (``ebac_recover_bag``). On SIGINT or SIGTERM (once or twice) the
-queued messages are written, then the summary, and the file is closed. With ``end_with_run``
-it closes the bag and ends by itself once the loop and the monitor have left the graph and
-their last messages are written. Details: docs/bag.md.
+queued messages are written, then the summary, and the file is closed; so it is with
+``end_with_run`` once the loop and the monitor have left. Details: docs/bag.md.
 """
 
 import os

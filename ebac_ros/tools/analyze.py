@@ -28,7 +28,7 @@ JSON_KEYS = ('mode', 'preset', 'rise_time_s', 'settling_time_s', 'overshoot_pct'
              'final_output', 'poles_t0', 'poles_t05', 'dominant_t0', 'dominant_t05',
              'margin_t0_rad_s', 'margin_t05_rad_s', 'source', 'bag', 'label', 'size_bytes',
              'complete', 'integrity', 'messages', 'samples', 'first_stamp_s', 'last_stamp_s',
-             'runs', 'segments', 'pole_check', 'config', 'config_changes',
+             'runs', 'coverage', 'segments', 'pole_check', 'config', 'config_changes',
              'change_comparisons', 'monitor_summary', 'options', 'problems', 'elapsed_s',
              'messages_read')
 #: Keys several bags add, and the keys report.json adds.

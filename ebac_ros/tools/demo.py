@@ -1,14 +1,11 @@
 """
 ``ebac_demo``: the paper's experiment on the live ROS 2 nodes, with the reproduction table.
 
-It runs the launch file's session (:func:`ebac_ros.session.plan_session`, lockstep, 1 s or
-``--duration``) on a free ROS_DOMAIN_ID, collects what the nodes publish, waits for the monitor
-and the recorder to end by themselves once drained, stops the rest by pid and prints
-``ebac_reproduce --mode sampled``'s table from the published data: step metrics from the
-controller state's y, the monitor's poles at t = 0 and 0.5 s. It exits 1 when the bag holds
-fewer joint states, controller states or pole reports than the run produced.
-``--params-file`` loads a file after the preset (e.g. ``ebac_tune --out``'s gains; run as long
-as the tuner did).
+It runs the launch file's session (:func:`~ebac_ros.session.plan_session`, lockstep, 1 s or
+``--duration``) on a free ROS_DOMAIN_ID, collects what the nodes publish, lets the monitor and
+the recorder end once drained, stops the rest by pid and prints ``ebac_reproduce --mode
+sampled``'s table from the data; exit 1 when the bag holds less than the run produced.
+``--params-file`` loads a file after the preset (e.g. ``ebac_tune --out``'s gains).
 
 Examples
 --------

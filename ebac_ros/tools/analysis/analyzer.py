@@ -26,6 +26,7 @@ from ebac_ros.tools.analysis.checks import PoleCheck
 from ebac_ros.tools.analysis.config import (CONFIG_TOPICS, ConfigTracker, CONTROLLER_NODE,
                                             FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES,
                                             parse_config)
+from ebac_ros.tools.analysis.coverage import CoverageTracker, TopicCoverage
 from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace
@@ -40,7 +41,7 @@ TOPICS = {
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
-READ_TOPICS = tuple(TOPICS.values()) + tuple(CONFIG_TOPICS)
+READ_TOPICS = tuple(TOPICS.values()) + tuple(CONFIG_TOPICS) + (topics.DIAGNOSTICS,)
 #: Poles kept per monitor message (the paper's loop has 4 after the hidden pair is removed).
 POLE_WIDTH = 12
 #: Controller states kept for pairing the monitor's messages by stamp.
@@ -257,6 +258,7 @@ class BagAnalysis:
     out_of_order: int = 0
     gaps: List[Gap] = field(default_factory=list)
     runs: List[RunInfo] = field(default_factory=list)
+    coverage: List[TopicCoverage] = field(default_factory=list)
     state_has_x3: Optional[bool] = None
     segments: List[SegmentResult] = field(default_factory=list)
     pole_check: Dict[str, Any] = field(default_factory=dict)
@@ -357,6 +359,7 @@ class BagAnalyzer:
         self.out.config = self.config
         self.states = StampWindow(_CS_COLUMNS, WINDOW)
         self.runs = RunTracker()
+        self.coverage = CoverageTracker()
         self.segments = SegmentTracker(options.max_segment_s, self._on_segment, self._on_open)
         self._joint_ring = np.zeros(0, dtype=np.int64)
         self._gaps_classified = 0
@@ -424,7 +427,9 @@ class BagAnalyzer:
         for message in messages:
             topic = message[0]
             self.out.counts[topic] = self.out.counts.get(topic, 0) + 1
-            if topic in CONFIG_TOPICS:
+            if topic == topics.DIAGNOSTICS:
+                self.coverage.diagnostic(message[2])
+            elif topic in CONFIG_TOPICS:
                 configs.append(message)
                 if CONFIG_TOPICS[topic] == MODEL_NODE:
                     self._reset_marker(message)
@@ -446,6 +451,8 @@ class BagAnalyzer:
             return
         known = [c.sequence for c in self.config.configs.get(MODEL_NODE, [])]
         if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
+            if self.runs.runs:
+                self.coverage.marker(message[1])
             self.runs.marker(message[1])
 
     def _decode_states(self, items: List[Tuple[str, int, bytes]]
@@ -491,6 +498,8 @@ class BagAnalyzer:
                 sec = int.from_bytes(data[4:8], 'little', signed=True)
                 nsec = int.from_bytes(data[8:12], 'little')
                 stamps[i] = sec * 1_000_000_000 + nsec
+        self.coverage.joint_states(stamps, np.array([log for log, _ in items], dtype=np.int64),
+                                   self.segments.period_ns or 0)
         self._joint_ring = np.concatenate([self._joint_ring, stamps])[-JOINT_RING:]
 
     def _classify_gaps(self) -> None:
@@ -531,6 +540,7 @@ class BagAnalyzer:
             self.out.first_stamp_s = float(stamp[0] * 1e-9)
         self.out.last_stamp_s = float(stamp[-1] * 1e-9)
         self.out.samples += len(t)
+        self.coverage.add(TOPICS['state'], runs, stamp)
         col['run'] = runs.astype(float)
         self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]), log_ns)
         columns = {'t': t, 'y': col['y'], 'r': col['r'], 'e': col['e'], 'k_p': col['k_p'],
@@ -576,6 +586,7 @@ class BagAnalyzer:
         # the state of the message's own run: the last one of its stamp logged before it
         found, state = self.states.lookup(stamp, log_ns)
         model = self.config.model()
+        self.coverage.add(TOPICS['poles'], self._runs_of(found, state), stamp)
         for i in range(len(stamp)):
             s = int(stamp[i])
             run = int(state[i, 6]) if found[i] else self._last_run
@@ -598,6 +609,10 @@ class BagAnalyzer:
         self.pole_trace.extend({'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
                                 'poles': poles})
 
+    def _runs_of(self, found: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """Return the run of each monitor message: its paired state's, else the last one."""
+        return np.where(found, np.nan_to_num(state[:, 6]), self._last_run).astype(np.int64)
+
     def _relative_s(self, stamp: np.ndarray, found: np.ndarray, state: np.ndarray
                     ) -> np.ndarray:
         """Return seconds from the run's start of monitor stamps (their paired state's run)."""
@@ -613,6 +628,7 @@ class BagAnalyzer:
         stamp, values = stamp[ok], values[ok]
         log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
         found, state = self.states.lookup(stamp, log_ns)
+        self.coverage.add(TOPICS['dominant'], self._runs_of(found, state), stamp)
         for i in range(len(stamp)):
             self.check.dominant(int(stamp[i]), values[i],
                                 int(state[i, 6]) if found[i] else self._last_run)
@@ -821,10 +837,28 @@ class BagAnalyzer:
                 add(f'segment {seg.index} ({seg.kind} {at} in run {seg.run}): metrics absent: '
                     f'{reason}', kind='metrics absent', run=seg.run,
                     start_s=start if math.isfinite(start) else None)
+        self._coverage()
         pc = out.pole_check
         if pc['mismatches']:
             add(f'{pc["mismatches"]} monitor pole message(s) differ from the '
                 f'recomputed poles by more than {pc["tolerance"]:g}')
+
+    def _coverage(self) -> None:
+        """Judge each topic's coverage of each run and the nodes' counters (coverage.py)."""
+        out = self.out
+        monitor = self.config.values(MONITOR_NODE)
+        monitor_period_ns = None
+        try:
+            if monitor is not None:
+                monitor_period_ns = int(round(float(monitor['period_s']) * 1e9))
+        except (KeyError, TypeError, ValueError):
+            monitor_period_ns = None
+        has_monitor = bool(self.config.configs.get(MONITOR_NODE)) or any(
+            out.counts.get(t, 0) for t in (TOPICS['poles'], TOPICS['dominant']))
+        period_ns = self.segments.period_ns or self.config.period_ns()
+        out.coverage = self.coverage.table(out.runs, period_ns, monitor_period_ns, has_monitor)
+        for text, run in self.coverage.problems(out.coverage, out.runs, out.counts):
+            self._problem(text, kind='coverage', run=run)
 
     def _problem(self, text: str, kind: Optional[str] = None, run: Optional[int] = None,
                  start_s: Optional[float] = None, end_s: Optional[float] = None,

@@ -187,6 +187,13 @@ def runs_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
              'start_stamp_s': r.first_stamp_ns * 1e-9} for r in analysis.runs]
 
 
+def coverage_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
+    """Return each topic's coverage of each run: count, expected at its rate, first, last."""
+    return [{'run': c.run, 'topic': c.topic, 'count': c.count, 'expected': c.expected,
+             'period_s': c.period_s, 'first_s': c.first_s, 'last_s': c.last_s}
+            for c in analysis.coverage]
+
+
 def config_dict(analysis: BagAnalysis) -> Dict[str, Any]:
     """Return where the model, gains and pole model came from, per node."""
     config = analysis.config
@@ -224,6 +231,7 @@ def bag_dict(analysis: BagAnalysis) -> Dict[str, Any]:
         'config_changes': changes_table(config.changes,
                                         lambda run, stamp: _relative(analysis, run, stamp)),
         'runs': runs_table(analysis),
+        'coverage': coverage_table(analysis),
         'change_comparisons': change_comparisons(analysis),
         'monitor_summary': _monitor_summary(analysis),
         'options': {'band': analysis.options.band,
