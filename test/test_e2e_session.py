@@ -290,3 +290,50 @@ def test_a_realtime_session_with_a_client_answers_every_sample_in_time(ros_env, 
     assert set(joint_stamps[:-tail]) <= set(state_stamps)
     assert len(topics['/effort_controller/commands']) >= len(joint_stamps) - tail
     assert (missed, stalls, unsolicited) == (0, 0, 0), done.group(0)
+
+
+@pytest.mark.parametrize('loop', ['composed', 'separate'])
+def test_a_lockstep_launch_bag_holds_every_pole_report_of_its_run(ros_env, tmp_path, loop):
+    # As `ros2 launch ... mode:=lockstep duration_s:=2.0` runs it: nothing waits for joint_sim
+    # but the plan's own nodes; the monitor and the recorder end by themselves once drained,
+    # and the launch's Shutdown (SIGINT to the rest) comes when plan.last_process has ended.
+    from analyze_helpers import analyze_main
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='lockstep', duration_s='2.0', record='true',
+                        loop=loop, output_dir=str(tmp_path / 'bags'))
+    assert plan.last_process == 'mcap_recorder'
+    session = Session(plan, env, tmp_path)
+    try:
+        last = session.procs[plan.last_process]
+        try:
+            last.wait(timeout=120.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail('the recorder did not end by itself:\n'
+                        + '\n'.join(session.text(n)[-1500:] for n in session.procs))
+        ended = {name: proc.poll() for name, proc in session.procs.items()}
+        for proc in session.procs.values():    # the launch's Shutdown: SIGINT to the rest
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = session.wait_exit()
+    finally:
+        session.stop()
+    outputs = {name: session.text(name) for name in session.procs}
+    # the monitor and the recorder had ended by themselves before the Shutdown, with code 0
+    assert ended['dpm_monitor'] == 0 and ended['mcap_recorder'] == 0, (ended, outputs)
+    assert codes == dict.fromkeys(session.procs, 0), outputs
+    for name, text in outputs.items():
+        assert 'Traceback' not in text, f'{name}:\n{text}'
+    bag = _bag_of(tmp_path / 'bags')
+    topics = _read_bag(bag)
+    samples = int(DONE_RE.search(outputs[session.loop]).group(1))
+    assert samples == 2001
+    assert len(topics['/joint_states']) == len(topics['/ebac_controller/state']) == samples
+    stamps = [conv.stamp_to_ns(m.header.stamp) for _, m in topics['/dpm_monitor/poles']]
+    # one report per 10 ms of sample time, from 0 to 2.0 s: every report of the run
+    assert sorted(stamps) == [k * 10_000_000 for k in range(201)]
+    assert len(topics['/dpm_monitor/dominant']) == 201
+    assert ('the loop has ended: 2001 records taken, 201 reports published, 0 lost'
+            in outputs['dpm_monitor'])
+    doc, _err = analyze_main(bag, expect=0)
+    rows = {c['topic']: c for c in doc['coverage']}
+    assert rows['/dpm_monitor/poles']['count'] == rows['/dpm_monitor/poles']['expected'] == 201
