@@ -64,7 +64,7 @@ def test_the_demo_waits_for_the_drained_nodes_and_its_bag_is_complete(demo_env, 
 
 
 def test_the_demo_fails_when_its_bag_lacks_what_the_run_produced(demo_env, tmp_path,
-                                                                monkeypatch, capfd):
+                                                                 monkeypatch, capfd):
     from ebac_ros import session
     from ebac_ros.nodes.mcap_recorder import DEFAULT_TOPICS
     plan_session = session.plan_session
