@@ -261,8 +261,12 @@ def test_response_trace_is_decimated_to_its_budget(tmp_path):
     run = sampled_run(MODEL, EBAC, 4.0, 1e-3, steps=[(0.0, 1.0), (2.0, 2.0)])
     bag = write_bag(tmp_path / 'long.mcap', run, MODEL, VALUES)
     result = analyze_bag(bag, AnalysisOptions(trace_budget=500, pole_trace_budget=100))
-    t = result.traces['response']['t']
-    assert 250 <= len(t) <= 500
-    steps = np.diff(t)
-    assert np.allclose(steps, steps[0])
+    resp = result.traces['response']
+    t = resp['t']
+    assert 100 <= len(t) <= 500 and np.all(np.diff(t) > 0)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(run.t[-1], abs=1e-9)
+    # min/max-preserving: the kept rows are samples, and the extremes of y and K_p among them
+    for name, values in (('y', run.y), ('k_p', run.k_p)):
+        assert resp[name].max() == pytest.approx(values.max(), rel=1e-12), name
+        assert resp[name].min() == pytest.approx(values.min(), rel=1e-12), name
     assert len(result.traces['poles']['t']) <= 100

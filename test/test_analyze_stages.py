@@ -135,6 +135,31 @@ def test_decimated_trace_is_uniform_and_bounded(batch):
     assert t[-1] > n - 2 * trace.stride
 
 
+@pytest.mark.parametrize('batch', [1, 7, 1000, 5000])
+def test_decimated_trace_with_keys_keeps_every_extreme_and_stays_bounded(batch):
+    rng = np.random.default_rng(batch)
+    n = 20_000
+    y = np.cumsum(rng.normal(size=n))
+    y[12_345] = 1e3                      # a spike and a dip of one sample each
+    y[777] = -1e3
+    k = np.sin(np.arange(n) * 1e-3) + (np.arange(n) == 19_998) * 50.0
+    trace = DecimatedTrace(('t', 'y', 'k'), budget=200, keys=('y', 'k'))
+    for start in range(0, n, batch):
+        rows = slice(start, min(start + batch, n))
+        trace.extend({'t': np.arange(n, dtype=float)[rows], 'y': y[rows], 'k': k[rows]})
+    kept = trace.arrays()
+    assert len(kept['t']) <= 200 and trace.stride > 1
+    idx = kept['t'].astype(int)
+    assert np.all(np.diff(idx) > 0) and idx[0] == 0 and idx[-1] == n - 1
+    assert np.array_equal(kept['y'], y[idx]) and np.array_equal(kept['k'], k[idx])
+    assert kept['y'].max() == 1e3 and kept['y'].min() == -1e3 and kept['k'].max() == k.max()
+    # and the extremes of every bucket of the final stride: the envelope is kept
+    for b in range(0, n, trace.stride):
+        mine = (idx >= b) & (idx < b + trace.stride)
+        assert kept['y'][mine].max() == y[b:b + trace.stride].max()
+        assert kept['y'][mine].min() == y[b:b + trace.stride].min()
+
+
 def test_iter_batches_yields_every_message_in_file_order(tmp_path):
     path = tmp_path / 'b.mcap'
     writer = BagWriter(path, chunk_size_bytes=500)

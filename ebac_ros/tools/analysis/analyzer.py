@@ -29,7 +29,7 @@ from ebac_ros.tools.analysis.config import (CONFIG_TOPICS, ConfigTracker, CONTRO
 from ebac_ros.tools.analysis.coverage import CoverageTracker, TopicCoverage
 from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
-from ebac_ros.tools.analysis.traces import DecimatedTrace
+from ebac_ros.tools.analysis.traces import DecimatedTrace, PlaneTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
 from ebac_ros.wire import topics
@@ -375,11 +375,16 @@ class BagAnalyzer:
         self._log_of_last_state = 0
         budget = options.trace_budget
         pole_budget = options.pole_trace_budget
-        self.response = DecimatedTrace(('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3'), budget)
-        self.pole_trace = DecimatedTrace(('t', 'e', 'poles'), pole_budget,
-                                         widths={'poles': POLE_WIDTH}, complex_names=('poles',))
+        # 'run' in each: a figure draws one line per run; the extremes of y and the gains
+        # survive the response's decimation, those of zeta and omega_n the dominant pair's,
+        # and the pole map keeps each place a branch passes (PlaneTrace).
+        self.response = DecimatedTrace(('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3', 'run'), budget,
+                                       keys=('y', 'k_p', 'k_v'))
+        self.pole_trace = PlaneTrace(('t', 'e', 'poles', 'run'), pole_budget, key='poles',
+                                     widths={'poles': POLE_WIDTH}, complex_names=('poles',))
         self.dominant_trace = DecimatedTrace(
-            ('t', 'e', 'k_p', 'k_v') + decode.DOMINANT_NAMES, pole_budget)
+            ('t', 'e', 'k_p', 'k_v', 'run') + decode.DOMINANT_NAMES, pole_budget,
+            keys=('zeta', 'wn_rad_s'))
 
     # -- the pass ----------------------------------------------------------------------------
     def run(self) -> BagAnalysis:
@@ -552,7 +557,7 @@ class BagAnalyzer:
         self._classify_gaps()
         self.response.extend({'t': t, 'y': col['y'], 'r': col['r'],
                               'e': col['e'], 'k_p': col['k_p'], 'k_v': col['k_v'],
-                              'x3': col['x3']})
+                              'x3': col['x3'], 'run': col['run']})
 
     def _origins(self, runs: np.ndarray) -> np.ndarray:
         """Return the stamp of time 0 of each row's run (ns)."""
@@ -586,7 +591,8 @@ class BagAnalyzer:
         # the state of the message's own run: the last one of its stamp logged before it
         found, state = self.states.lookup(stamp, log_ns)
         model = self.config.model()
-        self.coverage.add(TOPICS['poles'], self._runs_of(found, state), stamp)
+        pole_runs = self._runs_of(found, state)
+        self.coverage.add(TOPICS['poles'], pole_runs, stamp)
         for i in range(len(stamp)):
             s = int(stamp[i])
             run = int(state[i, 6]) if found[i] else self._last_run
@@ -607,7 +613,7 @@ class BagAnalyzer:
                              controller=self.config.controller(s, run) if again else None,
                              run=run)
         self.pole_trace.extend({'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
-                                'poles': poles})
+                                'poles': poles, 'run': pole_runs.astype(float)})
 
     def _runs_of(self, found: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Return the run of each monitor message: its paired state's, else the last one."""
@@ -628,12 +634,13 @@ class BagAnalyzer:
         stamp, values = stamp[ok], values[ok]
         log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
         found, state = self.states.lookup(stamp, log_ns)
-        self.coverage.add(TOPICS['dominant'], self._runs_of(found, state), stamp)
+        dominant_runs = self._runs_of(found, state)
+        self.coverage.add(TOPICS['dominant'], dominant_runs, stamp)
         for i in range(len(stamp)):
             self.check.dominant(int(stamp[i]), values[i],
                                 int(state[i, 6]) if found[i] else self._last_run)
         columns = {'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
-                   'k_p': state[:, 1], 'k_v': state[:, 2]}
+                   'k_p': state[:, 1], 'k_v': state[:, 2], 'run': dominant_runs.astype(float)}
         columns.update({n: values[:, j] for j, n in enumerate(decode.DOMINANT_NAMES)})
         self.dominant_trace.extend(columns)
 

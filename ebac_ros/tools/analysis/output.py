@@ -459,9 +459,9 @@ def _trajectories(analysis: BagAnalysis) -> Dict[str, Any]:
 
 def figure_markers(analysis: BagAnalysis) -> List[Tuple[float, str]]:
     """Return (sample time, label) of the configuration changes, for the figures."""
-    return [(time_s, ', '.join(f'{k}={new}' for c in group
-                               for k, (_old, new) in c.changed.items())[:40])
-            for (_run, time_s), group in _change_groups(analysis)]
+    return [(time_s, f'run {run}: ' + ', '.join(f'{k} {old} -> {new}' for c in group
+                                                for k, (old, new) in c.changed.items())[:60])
+            for (run, time_s), group in _change_groups(analysis)]
 
 
 def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
@@ -482,7 +482,8 @@ def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
             f'Step response from the bag (Fig. 10): {analysis.label}', markers))
         paths.append(fig.gains_figure(out_dir / f'{prefix}_gains.png', resp['t'], resp['e'],
                                       resp['k_p'], resp['k_v'],
-                                      f'E-BAC gains K_p(e), K_v(e): {analysis.label}'))
+                                      f'E-BAC gains K_p(e), K_v(e): {analysis.label}',
+                                      resp.get('run')))
     if len(poles.get('t', [])) >= 1:
         rows = [row[np.isfinite(row)] for row in poles['poles']]
         paths.append(fig.pole_map_figure(out_dir / f'{prefix}_fig11a_poles.png', poles['t'],
@@ -492,16 +493,20 @@ def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
         paths.append(fig.bandwidth_figure(
             out_dir / f'{prefix}_fig12_bandwidth.png', dom['t'], dom['bandwidth_rad_s'],
             dom['bandwidth_3db_rad_s'], dom['wn_rad_s'],
-            'Bandwidth of the frozen loop (Fig. 12)', markers))
+            'Bandwidth of the frozen loop (Fig. 12)', markers, dom.get('run')))
         paths.append(fig.damping_figure(out_dir / f'{prefix}_fig13_damping.png', dom['t'],
                                         dom['e'], dom['zeta'], dom['wn_rad_s'],
                                         dom['bandwidth_rad_s'],
-                                        'Damping ratio vs error (Fig. 13)'))
+                                        'Damping ratio vs error (Fig. 13)', dom.get('run')))
     return paths
 
 
 def comparison_figure(out_dir: Path, analyses: Sequence[BagAnalysis]) -> Optional[Path]:
-    """Write the first step of every bag in one Fig. 10 (time from each bag's first step)."""
+    """
+    Write the first step of every bag in one Fig. 10 (time from each bag's first step).
+
+    Only that segment's samples (its own run, its own r): one colour per bag.
+    """
     from ebac_ros.tools import figures as fig
 
     runs: Dict[str, Dict[str, Any]] = {}
@@ -513,13 +518,15 @@ def comparison_figure(out_dir: Path, analyses: Sequence[BagAnalysis]) -> Optiona
             continue
         seg = steps[0]
         t0 = seg.metrics.step_time_s
-        keep = (resp['t'] >= t0) & (resp['t'] <= t0 + seg.duration_s)
+        keep = ((resp['t'] >= t0) & (resp['t'] <= t0 + seg.duration_s)
+                & (resp['run'] == seg.run))
         runs[a.label] = {k: np.asarray(v)[keep] for k, v in resp.items()}
         runs[a.label]['t'] = runs[a.label]['t'] - t0
     if len(runs) < 1:
         return None
     return fig.response_figure(out_dir / 'comparison_fig10_response.png', runs,
-                               'First step of each bag (Fig. 10)')
+                               'First step of each bag (Fig. 10)',
+                               't from the first step of each bag (s)')
 
 
 def _safe(label: str) -> str:
