@@ -174,6 +174,7 @@ MAX_PROBLEM_LINES = 5
 
 def _text_summary(doc: dict, analyses: list) -> str:
     from ebac_ros.tools.analysis import output
+    from ebac_ros.tools.analysis.reference import reference_table
     from ebac_ros.tools.report import format_table
 
     lines = []
@@ -184,8 +185,13 @@ def _text_summary(doc: dict, analyses: list) -> str:
                      f'{len(bag_doc["config_changes"])} configuration change(s), '
                      f'{len(bag_doc["problems"])} problem(s)'
                      + ('' if bag_doc['complete'] else '; the bag is damaged or incomplete'))
-        if analysis.result is not None:
+        if analysis.result is not None and analysis.preset_label == 'paper':
             lines.append(format_table(analysis.result, 'first step (ebac_reproduce keys)'))
+        elif analysis.references:
+            # not the paper's configuration: judged by its own sampled simulation
+            ref = analysis.references[0]
+            lines.append(reference_table(ref, f'first step of run {ref.run} against the '
+                                              'sampled simulation of its configuration'))
         pc = bag_doc['pole_check']
         diff = pc['max_relative_difference']
         lines.append(f'pole check: {pc["checked"]} monitor messages recomputed, max relative '

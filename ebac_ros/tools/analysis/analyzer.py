@@ -27,6 +27,7 @@ from ebac_ros.tools.analysis.config import (CONFIG_TOPICS, ConfigTracker, CONTRO
                                             FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES,
                                             parse_config)
 from ebac_ros.tools.analysis.coverage import CoverageTracker, TopicCoverage
+from ebac_ros.tools.analysis.reference import run_references, RunReference
 from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace, PlaneTrace
@@ -139,6 +140,9 @@ class SegmentResult:
     gaps: List[Tuple[float, float]] = field(default_factory=list)
     #: The loop's timing over the segment (:func:`loop_timing`); empty for a bag without it.
     timing: Dict[str, float] = field(default_factory=dict)
+    #: Its first sample (e, r, y, x3, x4, k_p, k_v and its stamp_ns): the operating point a
+    #: change is judged at; empty when the start is not known.
+    start_state: Dict[str, float] = field(default_factory=dict)
 
     @property
     def truncated(self) -> bool:
@@ -259,6 +263,7 @@ class BagAnalysis:
     gaps: List[Gap] = field(default_factory=list)
     runs: List[RunInfo] = field(default_factory=list)
     coverage: List[TopicCoverage] = field(default_factory=list)
+    references: List[RunReference] = field(default_factory=list)
     state_has_x3: Optional[bool] = None
     segments: List[SegmentResult] = field(default_factory=list)
     pole_check: Dict[str, Any] = field(default_factory=dict)
@@ -732,6 +737,10 @@ class BagAnalyzer:
             dominant_t05=result.dominant_t05, margin_t0_rad_s=result.margin_t0_rad_s,
             margin_t05_rad_s=result.margin_t05_rad_s)
         ctx = seg.context
+        start_state: Dict[str, float] = {}
+        if seg.start_known:
+            start_state = {n: float(c[n][0]) for n in ('e', 'r', 'y', 'x3', 'x4', 'k_p', 'k_v')}
+            start_state['stamp_ns'] = float(origin_ns + int(round(t0 * 1e9)))
         self.out.segments.append(SegmentResult(
             index=seg.index, kind=seg.kind, metrics=metrics, samples=seg.samples,
             duration_s=float(t[-1] - t0), end=seg.end, whole=whole,
@@ -739,7 +748,7 @@ class BagAnalyzer:
             controller=ctx.get('controller'),  # type: ignore[arg-type]
             sequence=ctx.get('sequence'),  # type: ignore[arg-type]
             last_log_ns=self._log_of_last_state, missing=missing, run=seg.run,
-            bounds=bounds, gaps=gaps_s, timing=loop_timing(c)))
+            bounds=bounds, gaps=gaps_s, timing=loop_timing(c), start_state=start_state))
 
     def _run_origin_ns(self, run: int) -> int:
         runs = self.runs.runs
@@ -772,6 +781,7 @@ class BagAnalyzer:
         model = config.model()
         if model is not None and model.drive is not None:
             out.model_zeros = [complex(z) for z in model.drive.zeros]
+        out.references = run_references(out, self.options.band)
         out.traces = {'response': self.response.arrays(), 'poles': self.pole_trace.arrays(),
                       'dominant': self.dominant_trace.arrays()}
         for damage in integrity.damage:

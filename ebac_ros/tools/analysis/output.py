@@ -15,9 +15,12 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from ebac_ros.core import analyze_poles
+from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis.analyzer import (BagAnalysis, nan_report, READ_TOPICS,
                                               SegmentResult)
 from ebac_ros.tools.analysis.config import changes_table, ConfigChange, NODES
+from ebac_ros.tools.analysis.reference import reference_table
 from ebac_ros.tools.report import build_result, format_table, ReproductionResult
 import numpy as np
 
@@ -35,6 +38,15 @@ COMPARED = (
     ('margin_t0_rad_s', 'stability margin at the step (rad/s)'),
 )
 RESULT_KEYS = tuple(ReproductionResult.__dataclass_fields__)
+#: What the segments on both sides of a change are compared by: their step metrics. Their
+#: poles at the start are not (before: at the step's error, after: at the error of the
+#: change's sample); those are compared at one operating point instead (OPERATING_POINT).
+SEGMENT_COMPARED = COMPARED[:6]
+#: The frozen loop at an operating point, by the gains before and after a change.
+OPERATING_POINT = (
+    ('k_p', 'K_p(e)'), ('k_v', 'K_v(e)'), ('zeta', 'zeta'), ('wn_rad_s', 'omega_n (rad/s)'),
+    ('bandwidth_rad_s', 'bandwidth eq. (5) (rad/s)'), ('margin_rad_s', 'stability margin (rad/s)'),
+)
 
 
 def _plain(value: Any) -> Any:
@@ -116,8 +128,63 @@ def _change_text(change: ConfigChange) -> str:
         f'{change.node}: configuration {change.sequence} (no value changed)'
 
 
+def frozen_at(analysis: BagAnalysis, params: Any, e: float, x3: float
+              ) -> Optional[Dict[str, float]]:
+    """
+    Return the frozen loop of the gain law ``params`` at error ``e`` and link angle ``x3``.
+
+    K_p(e), K_v(e) of eq. (8) (the laws of Table 1) and :func:`~ebac_ros.core.analyze_poles`
+    with the bag's model and the monitor's pole model; None without model or gains.
+    """
+    config = analysis.config
+    model = config.model() if config is not None else None
+    if model is None or params is None or not (math.isfinite(e) and math.isfinite(x3)):
+        return None
+    k_p = params.kp.value_at(e, params.k_pf, params.alpha)
+    k_v = params.kv.value_at(e, params.k_vf, params.beta)
+    try:
+        report = analyze_poles(model, k_p, k_v, x3, config.pole_model() or 'realizable')
+    except (EbacError, ArithmeticError, ValueError, RuntimeError):
+        return None
+    d = report.dominant
+    return {'k_p': k_p, 'k_v': k_v, 'zeta': d.zeta, 'wn_rad_s': d.wn_rad_s,
+            'bandwidth_rad_s': d.bandwidth_rad_s, 'margin_rad_s': report.margin_rad_s}
+
+
+def operating_points(analysis: BagAnalysis, run: int, stamp_ns: int,
+                     at_change: Optional[SegmentResult], step: Optional[SegmentResult]
+                     ) -> List[Dict[str, Any]]:
+    """
+    Return the gains before and after a change compared at the same operating points.
+
+    At the change's own sample (its error e and link angle x3) and at the start of the step
+    it falls in (e and x3 there, e.g. e = 1 at a unit step): the same (e, x3) through both
+    gain laws, so a difference is the change's, not the response's having moved on.
+    """
+    config = analysis.config
+    if config is None:
+        return []
+    laws = (config.controller(stamp_ns - 1, run), config.controller(stamp_ns, run))
+    out = []
+    for where, seg in (('change', at_change), ('step', step)):
+        if seg is None or not seg.start_state:
+            continue
+        e, x3 = seg.start_state['e'], seg.start_state['x3']
+        before, after = (frozen_at(analysis, law, e, x3) for law in laws)
+        delta = ({k: after[k] - before[k] for k, _ in OPERATING_POINT}
+                 if before is not None and after is not None else None)
+        out.append({'at': where, 'segment': seg.index, 'e': e, 'x3': x3,
+                    'before': before, 'after': after, 'delta': delta})
+    return out
+
+
 def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
-    """Return, per configuration change, the segments just before and after it compared."""
+    """
+    Return, per configuration change, the segments on both sides of it and its operating points.
+
+    ``metrics``: the step metrics of the segment just before and just after (same run);
+    ``operating_points``: the frozen loop by the gains before and after at the same (e, x3).
+    """
     segments = [segment_dict(s) for s in analysis.segments]
     out = []
     for (run, time_s), group in _change_groups(analysis):
@@ -126,8 +193,14 @@ def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
         after = [s for s in own if s['step_time_s'] >= time_s - 1e-12]
         b = before[-1] if before else None
         a = after[0] if after else None
+        results = {s.index: s for s in analysis.segments}
+        at_change = results.get(a['index']) if a is not None and \
+            abs(a['step_time_s'] - time_s) < 1e-9 else None
+        steps = [results[s['index']] for s in before if s['kind'] == 'step']
+        points = operating_points(analysis, run, int(group[0].stamp_ns or 0), at_change,
+                                  steps[-1] if steps else None)
         metrics = {}
-        for key, _label in COMPARED:
+        for key, _label in SEGMENT_COMPARED:
             vb = b[key] if b is not None else None
             va = a[key] if a is not None else None
             delta = va - vb if isinstance(va, float) and isinstance(vb, float) else None
@@ -135,7 +208,7 @@ def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
         out.append({'run': run, 'time_s': time_s, 'changes': [_change_text(c) for c in group],
                     'before_segment': b['index'] if b is not None else None,
                     'after_segment': a['index'] if a is not None else None,
-                    'metrics': metrics})
+                    'metrics': metrics, 'operating_points': _plain(points)})
     return out
 
 
@@ -180,11 +253,14 @@ def gaps_summary(analysis: BagAnalysis) -> Dict[str, Any]:
 
 
 def runs_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
-    """Return the runs of the bag: why each starts, its samples and length."""
+    """Return the runs of the bag: why each starts, its samples, length and reference."""
+    refs = {ref.run: ref for ref in analysis.references}
     return [{'index': r.index, 'reason': r.reason, 'samples': r.samples,
              'duration_s': (r.last_stamp_ns - r.first_stamp_ns) * 1e-9,
              'first_sample_s': r.relative_s(r.first_stamp_ns),
-             'start_stamp_s': r.first_stamp_ns * 1e-9} for r in analysis.runs]
+             'start_stamp_s': r.first_stamp_ns * 1e-9,
+             'reference': _plain(asdict(refs[r.index])) if r.index in refs else None}
+            for r in analysis.runs]
 
 
 def coverage_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
@@ -365,10 +441,16 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
     lines.append(f'- preset of the recorded configuration: `{doc["preset"]}`; monitor pole '
                  f'model: {_fmt(cfg["pole_model_monitor"])}')
     lines.append('')
-    if analysis.result is not None:
+    if analysis.result is not None and doc['preset'] == 'paper':
         lines += ['### First step against the paper (`ebac_reproduce --mode sampled` keys)', '',
                   '```', format_table(analysis.result, f'bag {doc["label"]}, first step'),
                   '```', '']
+    if analysis.references:
+        lines += ['### Each run against the sampled simulation of its own configuration', '',
+                  '```']
+        for ref in analysis.references:
+            lines += [reference_table(ref, f'run {ref.run}, segment {ref.segment}'), '']
+        lines += ['```', '']
     lines += ['### Segments', '',
               f'Band {doc["options"]["band"]:g}; a segment runs from a step of r or an accepted '
               f'gain change to the next one (or {doc["options"]["max_segment_s"]:g} s); '
@@ -383,8 +465,17 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
             lines.append(md_table(('metric', 'before', 'after', 'change'),
                                   [(label, comp['metrics'][key]['before'],
                                     comp['metrics'][key]['after'], comp['metrics'][key]['delta'])
-                                   for key, label in COMPARED]))
+                                   for key, label in SEGMENT_COMPARED]))
             lines.append('')
+            for point in comp['operating_points']:
+                b, a = point['before'] or {}, point['after'] or {}
+                lines += [f'The frozen loop at the operating point of the {point["at"]} '
+                          f'(segment {point["segment"]}: e = {_fmt(point["e"])}, x3 = '
+                          f'{_fmt(point["x3"])} rad), gains before and after:', '',
+                          md_table(('quantity', 'before', 'after', 'change'),
+                                   [(label, b.get(key), a.get(key),
+                                     (point['delta'] or {}).get(key))
+                                    for key, label in OPERATING_POINT]), '']
     else:
         lines.append('None recorded.')
     lines.append('')
