@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Dict, List, Optional
 
-from ebac_ros.core import analyze_poles, simulate_sampled, step_metrics, StepProfile
+from ebac_ros.core import (analyze_poles, PoleReport, simulate_sampled, step_metrics,
+                           StepProfile)
 from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis.config import MODEL_NODE
 import numpy as np
@@ -121,7 +122,7 @@ def run_references(analysis: Any, band: float) -> List[RunReference]:
             # the bag's step starts from 0 at a run's first sample: the same here
             metrics = step_metrics(sim.t, sim.y, step_time_s=0.0, initial_value=0.0,
                                    reference=seg.metrics.reference, band=band)
-            reports = []
+            reports: List[Optional[PoleReport]] = []
             for time_s in (0.0, 0.5):
                 i = int(np.argmin(np.abs(sim.t - time_s)))
                 if abs(sim.t[i] - time_s) > 0.5 * period_s:
