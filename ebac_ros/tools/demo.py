@@ -409,7 +409,8 @@ def run_demo(args: argparse.Namespace) -> int:
         while time.monotonic() < end and not _complete(collector, samples):
             collector.spin_for(0.05)
         collector.spin_for(0.2)
-        drain_problems = wait_drained(collector, procs)
+        # a long run leaves the low-priority monitor more records to answer after the loop
+        drain_problems = wait_drained(collector, procs, DRAIN_TIMEOUT_S + 2.0 * duration_s)
     except BaseException:
         ok = False
         raise
