@@ -33,6 +33,11 @@ def colour(k: int) -> str:
     return _COLOURS[k % len(_COLOURS)]
 
 
+def width(k: int, n: int) -> float:
+    """Return the line width of the k-th of n lines: the first widest, so equal ones show."""
+    return 1.5 + (2.0 * (n - 1 - k) / (n - 1) if n > 1 else 0.0)
+
+
 def run_pieces(series: Dict[str, Any]) -> Iterator[Tuple[int, np.ndarray]]:
     """Yield (run, row mask) of each run in ``series['run']`` (one run 0 without it)."""
     t = np.asarray(series['t'], dtype=float)
@@ -123,22 +128,22 @@ def marked_response_figure(path: Path, runs: Dict[str, Dict[str, ArrayLike]], ti
     t_max = 0.0
     for j, (label, series) in enumerate(runs.items()):
         pieces = list(run_pieces(series))
-        width = 1.5 + (2.0 * (len(runs) - 1 - j) / (len(runs) - 1) if several else 0.0)
-        for k, mask in pieces:
+        for n, (k, mask) in enumerate(pieces):
             c = colour(j if several else k)
+            lw = width(j, len(runs)) if several else width(n, len(pieces))
             name = label if several else (f'run {k}' if len(pieces) > 1 else label)
             first = k == pieces[0][0]
             t = np.asarray(series['t'], dtype=float)[mask]
             if len(t):
                 t_max = max(t_max, float(np.nanmax(t)))
             ax_y.plot(t, np.asarray(series['y'])[mask], color=c, gid=f'y {label} run {k}',
-                      lw=width, label=name if (first or not several) else None)
+                      lw=lw, label=name if (first or not several) else None)
             ax_y.plot(t, np.asarray(series['r'])[mask], color=c, ls=':', lw=1,
                       gid=f'r {label} run {k}',
                       label=(f'r {name}' if several else 'r') if first else None)
             ax_g.plot(t, np.asarray(series['k_p'])[mask], color=c, gid=f'k_p {label} run {k}',
-                      lw=width, label=f'K_p {name}' if (first or not several) else None)
-            ax_g.plot(t, np.asarray(series['k_v'])[mask] * 10.0, '--', color=c, lw=width,
+                      lw=lw, label=f'K_p {name}' if (first or not several) else None)
+            ax_g.plot(t, np.asarray(series['k_v'])[mask] * 10.0, '--', color=c, lw=lw,
                       gid=f'k_v {label} run {k}',
                       label=f'10 K_v {name}' if (first or not several) else None)
     handles = _mark((ax_y, ax_g), markers, t_max or 1.0)
@@ -185,13 +190,14 @@ def gains_figure(path: Path, t: ArrayLike, e: ArrayLike, k_p: ArrayLike, k_v: Ar
     fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(11, 4.4))
     pieces = list(run_pieces({'t': t, 'run': runs}))
     t_a = np.asarray(t, dtype=float)
-    for k, mask in pieces:
+    for n, (k, mask) in enumerate(pieces):
         c = colour(k)
         name = f' run {k}' if len(pieces) > 1 else ''
-        ax_t.plot(t_a[mask], np.asarray(k_p)[mask], color=c, gid=f'k_p run {k}',
+        lw = width(n, len(pieces))
+        ax_t.plot(t_a[mask], np.asarray(k_p)[mask], color=c, gid=f'k_p run {k}', lw=lw,
                   label=f'K_p{name}')
         ax_t.plot(t_a[mask], np.asarray(k_v)[mask] * 10.0, '--', color=c, gid=f'k_v run {k}',
-                  label=f'10 K_v{name}')
+                  lw=lw, label=f'10 K_v{name}')
         ax_e.scatter(np.asarray(e)[mask], np.asarray(k_p)[mask], s=5, color=c, marker='o',
                      label=f'K_p{name}')
         ax_e.scatter(np.asarray(e)[mask], np.asarray(k_v)[mask] * 10.0, s=5, color=c,
