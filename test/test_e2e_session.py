@@ -337,3 +337,51 @@ def test_a_lockstep_launch_bag_holds_every_pole_report_of_its_run(ros_env, tmp_p
     doc, _err = analyze_main(bag, expect=0)
     rows = {c['topic']: c for c in doc['coverage']}
     assert rows['/dpm_monitor/poles']['count'] == rows['/dpm_monitor/poles']['expected'] == 201
+
+
+def test_a_realtime_launch_bag_holds_every_report_the_monitor_published(ros_env, tmp_path):
+    # `ros2 launch ... duration_s:=3.0` in real time: the loop may skip late ticks, but what
+    # the controller and the monitor published is all in the bag, the monitor having answered
+    # every record before it ended, and the analysis lists no coverage problem.
+    from ebac_ros.tools.analysis.analyzer import analyze_bag
+    env = procutil.with_repo_path(ros_env)
+    plan = plan_session(preset='paper', mode='realtime', duration_s='3.0', record='true',
+                        output_dir=str(tmp_path / 'bags'))
+    session = Session(plan, env, tmp_path)
+    try:
+        try:
+            session.procs[plan.last_process].wait(timeout=120.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail('the recorder did not end by itself:\n'
+                        + '\n'.join(session.text(n)[-1500:] for n in session.procs))
+        for proc in session.procs.values():    # the launch's Shutdown: SIGINT to the rest
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = session.wait_exit()
+    finally:
+        session.stop()
+    outputs = {name: session.text(name) for name in session.procs}
+    assert codes == dict.fromkeys(session.procs, 0), outputs
+    ended = re.search(r'the loop has ended: (\d+) records taken, (\d+) reports published, '
+                      r'(\d+) lost', outputs['dpm_monitor'])
+    assert ended, outputs['dpm_monitor'][-2000:]
+    taken, published, lost = (int(g) for g in ended.groups())
+    topics = _read_bag(_bag_of(tmp_path / 'bags'))
+    assert taken + lost == len(topics['/ebac_controller/state'])
+    assert len(topics['/dpm_monitor/poles']) == len(topics['/dpm_monitor/dominant']) == published
+    # the monitor's decimation rule over the controller states the bag holds, in arrival
+    # order: with no record lost it reported exactly those
+    from ebac_ros.core.poles import is_reported
+    last, expected = None, 0
+    for _log, msg in topics['/ebac_controller/state']:
+        stamp = conv.stamp_to_ns(msg.header.stamp)
+        if is_reported(stamp, last, 10_000_000):
+            last, expected = stamp, expected + 1
+    if lost == 0:
+        assert published == expected, (published, expected)
+    assert published > 200
+    analysis = analyze_bag(_bag_of(tmp_path / 'bags'))   # gaps of skipped ticks may be listed
+    coverage = [p.text for p in analysis.problem_records if p.kind == 'coverage']
+    assert not coverage, coverage
+    rows = {c.topic: c for c in analysis.coverage}
+    assert rows['/dpm_monitor/poles'].count == published
