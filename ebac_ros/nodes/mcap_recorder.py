@@ -141,6 +141,7 @@ class McapRecorder(Node):
         self._end_with_run = bool(self.get_parameter('end_with_run').value)
         self._loop_seen = False
         self._quiet_since_s: Optional[float] = None
+        self._waiting_logged_s = -1e9
         self.ended = False
         if self._end_with_run:
             self._end_timer = self.create_timer(
@@ -239,10 +240,19 @@ class McapRecorder(Node):
         if self._writer is None:
             return
         counts = [self.count_publishers(topic) for topic in END_TOPICS]
-        if counts[0]:
+        # the loop was there if the graph showed it or its samples were written (a busy
+        # host may delay this timer past a short run)
+        if counts[0] or self._writer.message_counts.get(END_TOPICS[0], 0):
             self._loop_seen = True
         if not self._loop_seen or any(counts):
             self._quiet_since_s = None
+            now_s = time.monotonic()
+            if self._loop_seen and not counts[0] and now_s - self._waiting_logged_s > 10.0:
+                # the loop has left: say what the bag still waits for (the monitor's drain)
+                self._waiting_logged_s = now_s
+                self.get_logger().info(
+                    'the loop has ended; waiting for the monitor to end (publishers: '
+                    + ', '.join(f'{t} {n}' for t, n in zip(END_TOPICS[1:], counts[1:])) + ')')
             return
         now_s = time.monotonic()
         if self._quiet_since_s is None:
