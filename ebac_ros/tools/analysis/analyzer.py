@@ -26,9 +26,11 @@ from ebac_ros.tools.analysis.checks import PoleCheck
 from ebac_ros.tools.analysis.config import (config_topics, ConfigTracker, CONTROLLER_NODE,
                                             FROM_PRESET, MISSING, MODEL_NODE, MONITOR_NODE, NODES,
                                             parse_config)
+from ebac_ros.tools.analysis.coverage import CoverageTracker, TopicCoverage
+from ebac_ros.tools.analysis.reference import run_references, RunReference
 from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
-from ebac_ros.tools.analysis.traces import DecimatedTrace
+from ebac_ros.tools.analysis.traces import DecimatedTrace, PlaneTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
 from ebac_ros.wire import topics
@@ -44,7 +46,7 @@ TOPICS = {
 
 def read_topics(model_node: str = MODEL_NODE) -> Tuple[str, ...]:
     """Return the topics read from a bag whose model comes from ``model_node``."""
-    return tuple(TOPICS.values()) + tuple(config_topics(model_node))
+    return tuple(TOPICS.values()) + tuple(config_topics(model_node)) + (topics.DIAGNOSTICS,)
 
 
 #: The topics read from a bag whose model comes from joint_sim.
@@ -150,6 +152,9 @@ class SegmentResult:
     gaps: List[Tuple[float, float]] = field(default_factory=list)
     #: The loop's timing over the segment (:func:`loop_timing`); empty for a bag without it.
     timing: Dict[str, float] = field(default_factory=dict)
+    #: Its first sample (e, r, y, x3, x4, k_p, k_v and its stamp_ns): the operating point a
+    #: change is judged at; empty when the start is not known.
+    start_state: Dict[str, float] = field(default_factory=dict)
 
     @property
     def truncated(self) -> bool:
@@ -269,6 +274,8 @@ class BagAnalysis:
     out_of_order: int = 0
     gaps: List[Gap] = field(default_factory=list)
     runs: List[RunInfo] = field(default_factory=list)
+    coverage: List[TopicCoverage] = field(default_factory=list)
+    references: List[RunReference] = field(default_factory=list)
     state_has_x3: Optional[bool] = None
     segments: List[SegmentResult] = field(default_factory=list)
     pole_check: Dict[str, Any] = field(default_factory=dict)
@@ -371,6 +378,7 @@ class BagAnalyzer:
         self.out.config = self.config
         self.states = StampWindow(_CS_COLUMNS, WINDOW)
         self.runs = RunTracker()
+        self.coverage = CoverageTracker()
         self.segments = SegmentTracker(options.max_segment_s, self._on_segment, self._on_open)
         self._joint_ring = np.zeros(0, dtype=np.int64)
         self._gaps_classified = 0
@@ -386,11 +394,16 @@ class BagAnalyzer:
         self._log_of_last_state = 0
         budget = options.trace_budget
         pole_budget = options.pole_trace_budget
-        self.response = DecimatedTrace(('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3'), budget)
-        self.pole_trace = DecimatedTrace(('t', 'e', 'poles'), pole_budget,
-                                         widths={'poles': POLE_WIDTH}, complex_names=('poles',))
+        # 'run' in each: a figure draws one line per run; the extremes of y and the gains
+        # survive the response's decimation, those of zeta and omega_n the dominant pair's,
+        # and the pole map keeps each place a branch passes (PlaneTrace).
+        self.response = DecimatedTrace(('t', 'y', 'r', 'e', 'k_p', 'k_v', 'x3', 'run'), budget,
+                                       keys=('y', 'k_p', 'k_v'))
+        self.pole_trace = PlaneTrace(('t', 'e', 'poles', 'run'), pole_budget, key='poles',
+                                     widths={'poles': POLE_WIDTH}, complex_names=('poles',))
         self.dominant_trace = DecimatedTrace(
-            ('t', 'e', 'k_p', 'k_v') + decode.DOMINANT_NAMES, pole_budget)
+            ('t', 'e', 'k_p', 'k_v', 'run') + decode.DOMINANT_NAMES, pole_budget,
+            keys=('zeta', 'wn_rad_s'))
 
     # -- the pass ----------------------------------------------------------------------------
     def run(self) -> BagAnalysis:
@@ -438,7 +451,9 @@ class BagAnalyzer:
         for message in messages:
             topic = message[0]
             self.out.counts[topic] = self.out.counts.get(topic, 0) + 1
-            if topic in self.config_topics:
+            if topic == topics.DIAGNOSTICS:
+                self.coverage.diagnostic(message[2])
+            elif topic in self.config_topics:
                 configs.append(message)
                 if self.config_topics[topic] == self.config.model_node:
                     self._reset_marker(message)
@@ -460,6 +475,8 @@ class BagAnalyzer:
             return
         known = [c.sequence for c in self.config.configs.get(MODEL_NODE, [])]
         if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
+            if self.runs.runs:
+                self.coverage.marker(message[1])
             self.runs.marker(message[1])
 
     def _decode_states(self, items: List[Tuple[str, int, bytes]]
@@ -505,6 +522,8 @@ class BagAnalyzer:
                 sec = int.from_bytes(data[4:8], 'little', signed=True)
                 nsec = int.from_bytes(data[8:12], 'little')
                 stamps[i] = sec * 1_000_000_000 + nsec
+        self.coverage.joint_states(stamps, np.array([log for log, _ in items], dtype=np.int64),
+                                   self.segments.period_ns or 0)
         self._joint_ring = np.concatenate([self._joint_ring, stamps])[-JOINT_RING:]
 
     def _classify_gaps(self) -> None:
@@ -545,6 +564,7 @@ class BagAnalyzer:
             self.out.first_stamp_s = float(stamp[0] * 1e-9)
         self.out.last_stamp_s = float(stamp[-1] * 1e-9)
         self.out.samples += len(t)
+        self.coverage.add(TOPICS['state'], runs, stamp)
         col['run'] = runs.astype(float)
         self.states.extend(stamp, np.column_stack([col[n] for n in _CS_COLUMNS]), log_ns)
         columns = {'t': t, 'y': col['y'], 'r': col['r'], 'e': col['e'], 'k_p': col['k_p'],
@@ -556,7 +576,7 @@ class BagAnalyzer:
         self._classify_gaps()
         self.response.extend({'t': t, 'y': col['y'], 'r': col['r'],
                               'e': col['e'], 'k_p': col['k_p'], 'k_v': col['k_v'],
-                              'x3': col['x3']})
+                              'x3': col['x3'], 'run': col['run']})
 
     def _origins(self, runs: np.ndarray) -> np.ndarray:
         """Return the stamp of time 0 of each row's run (ns)."""
@@ -590,6 +610,8 @@ class BagAnalyzer:
         # the state of the message's own run: the last one of its stamp logged before it
         found, state = self.states.lookup(stamp, log_ns)
         model = self.config.model()
+        pole_runs = self._runs_of(found, state)
+        self.coverage.add(TOPICS['poles'], pole_runs, stamp)
         for i in range(len(stamp)):
             s = int(stamp[i])
             run = int(state[i, 6]) if found[i] else self._last_run
@@ -610,7 +632,11 @@ class BagAnalyzer:
                              controller=self.config.controller(s, run) if again else None,
                              run=run)
         self.pole_trace.extend({'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
-                                'poles': poles})
+                                'poles': poles, 'run': pole_runs.astype(float)})
+
+    def _runs_of(self, found: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """Return the run of each monitor message: its paired state's, else the last one."""
+        return np.where(found, np.nan_to_num(state[:, 6]), self._last_run).astype(np.int64)
 
     def _relative_s(self, stamp: np.ndarray, found: np.ndarray, state: np.ndarray
                     ) -> np.ndarray:
@@ -627,11 +653,13 @@ class BagAnalyzer:
         stamp, values = stamp[ok], values[ok]
         log_ns = np.array([t for t, _ in items], dtype=np.int64)[ok]
         found, state = self.states.lookup(stamp, log_ns)
+        dominant_runs = self._runs_of(found, state)
+        self.coverage.add(TOPICS['dominant'], dominant_runs, stamp)
         for i in range(len(stamp)):
             self.check.dominant(int(stamp[i]), values[i],
                                 int(state[i, 6]) if found[i] else self._last_run)
         columns = {'t': self._relative_s(stamp, found, state), 'e': state[:, 0],
-                   'k_p': state[:, 1], 'k_v': state[:, 2]}
+                   'k_p': state[:, 1], 'k_v': state[:, 2], 'run': dominant_runs.astype(float)}
         columns.update({n: values[:, j] for j, n in enumerate(decode.DOMINANT_NAMES)})
         self.dominant_trace.extend(columns)
 
@@ -723,6 +751,10 @@ class BagAnalyzer:
             dominant_t05=result.dominant_t05, margin_t0_rad_s=result.margin_t0_rad_s,
             margin_t05_rad_s=result.margin_t05_rad_s)
         ctx = seg.context
+        start_state: Dict[str, float] = {}
+        if seg.start_known:
+            start_state = {n: float(c[n][0]) for n in ('e', 'r', 'y', 'x3', 'x4', 'k_p', 'k_v')}
+            start_state['stamp_ns'] = float(origin_ns + int(round(t0 * 1e9)))
         self.out.segments.append(SegmentResult(
             index=seg.index, kind=seg.kind, metrics=metrics, samples=seg.samples,
             duration_s=float(t[-1] - t0), end=seg.end, whole=whole,
@@ -730,7 +762,7 @@ class BagAnalyzer:
             controller=ctx.get('controller'),  # type: ignore[arg-type]
             sequence=ctx.get('sequence'),  # type: ignore[arg-type]
             last_log_ns=self._log_of_last_state, missing=missing, run=seg.run,
-            bounds=bounds, gaps=gaps_s, timing=loop_timing(c)))
+            bounds=bounds, gaps=gaps_s, timing=loop_timing(c), start_state=start_state))
 
     def _run_origin_ns(self, run: int) -> int:
         runs = self.runs.runs
@@ -763,6 +795,7 @@ class BagAnalyzer:
         model = config.model()
         if model is not None and model.drive is not None:
             out.model_zeros = [complex(z) for z in model.drive.zeros]
+        out.references = run_references(out, self.options.band)
         out.traces = {'response': self.response.arrays(), 'poles': self.pole_trace.arrays(),
                       'dominant': self.dominant_trace.arrays()}
         for damage in integrity.damage:
@@ -841,10 +874,28 @@ class BagAnalyzer:
                 add(f'segment {seg.index} ({seg.kind} {at} in run {seg.run}): metrics absent: '
                     f'{reason}', kind='metrics absent', run=seg.run,
                     start_s=start if math.isfinite(start) else None)
+        self._coverage()
         pc = out.pole_check
         if pc['mismatches']:
             add(f'{pc["mismatches"]} monitor pole message(s) differ from the '
                 f'recomputed poles by more than {pc["tolerance"]:g}')
+
+    def _coverage(self) -> None:
+        """Judge each topic's coverage of each run and the nodes' counters (coverage.py)."""
+        out = self.out
+        monitor = self.config.values(MONITOR_NODE)
+        monitor_period_ns = None
+        try:
+            if monitor is not None:
+                monitor_period_ns = int(round(float(monitor['period_s']) * 1e9))
+        except (KeyError, TypeError, ValueError):
+            monitor_period_ns = None
+        has_monitor = bool(self.config.configs.get(MONITOR_NODE)) or any(
+            out.counts.get(t, 0) for t in (TOPICS['poles'], TOPICS['dominant']))
+        period_ns = self.segments.period_ns or self.config.period_ns()
+        out.coverage = self.coverage.table(out.runs, period_ns, monitor_period_ns, has_monitor)
+        for text, run in self.coverage.problems(out.coverage, out.runs, out.counts):
+            self._problem(text, kind='coverage', run=run)
 
     def _problem(self, text: str, kind: Optional[str] = None, run: Optional[int] = None,
                  start_s: Optional[float] = None, end_s: Optional[float] = None,

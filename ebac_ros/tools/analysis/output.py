@@ -15,9 +15,12 @@ import math
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from ebac_ros.core import analyze_poles
+from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis.analyzer import (BagAnalysis, nan_report, read_topics,
                                               SegmentResult)
 from ebac_ros.tools.analysis.config import changes_table, ConfigChange, NODES
+from ebac_ros.tools.analysis.reference import reference_table
 from ebac_ros.tools.report import build_result, format_table, ReproductionResult
 import numpy as np
 
@@ -35,6 +38,15 @@ COMPARED = (
     ('margin_t0_rad_s', 'stability margin at the step (rad/s)'),
 )
 RESULT_KEYS = tuple(ReproductionResult.__dataclass_fields__)
+#: What the segments on both sides of a change are compared by: their step metrics. Their
+#: poles at the start are not (before: at the step's error, after: at the error of the
+#: change's sample); those are compared at one operating point instead (OPERATING_POINT).
+SEGMENT_COMPARED = COMPARED[:6]
+#: The frozen loop at an operating point, by the gains before and after a change.
+OPERATING_POINT = (
+    ('k_p', 'K_p(e)'), ('k_v', 'K_v(e)'), ('zeta', 'zeta'), ('wn_rad_s', 'omega_n (rad/s)'),
+    ('bandwidth_rad_s', 'bandwidth eq. (5) (rad/s)'), ('margin_rad_s', 'stability margin (rad/s)'),
+)
 
 
 def _plain(value: Any) -> Any:
@@ -116,8 +128,63 @@ def _change_text(change: ConfigChange) -> str:
         f'{change.node}: configuration {change.sequence} (no value changed)'
 
 
+def frozen_at(analysis: BagAnalysis, params: Any, e: float, x3: float
+              ) -> Optional[Dict[str, float]]:
+    """
+    Return the frozen loop of the gain law ``params`` at error ``e`` and link angle ``x3``.
+
+    K_p(e), K_v(e) of eq. (8) (the laws of Table 1) and :func:`~ebac_ros.core.analyze_poles`
+    with the bag's model and the monitor's pole model; None without model or gains.
+    """
+    config = analysis.config
+    model = config.model() if config is not None else None
+    if model is None or params is None or not (math.isfinite(e) and math.isfinite(x3)):
+        return None
+    k_p = params.kp.value_at(e, params.k_pf, params.alpha)
+    k_v = params.kv.value_at(e, params.k_vf, params.beta)
+    try:
+        report = analyze_poles(model, k_p, k_v, x3, config.pole_model() or 'realizable')
+    except (EbacError, ArithmeticError, ValueError, RuntimeError):
+        return None
+    d = report.dominant
+    return {'k_p': k_p, 'k_v': k_v, 'zeta': d.zeta, 'wn_rad_s': d.wn_rad_s,
+            'bandwidth_rad_s': d.bandwidth_rad_s, 'margin_rad_s': report.margin_rad_s}
+
+
+def operating_points(analysis: BagAnalysis, run: int, stamp_ns: int,
+                     at_change: Optional[SegmentResult], step: Optional[SegmentResult]
+                     ) -> List[Dict[str, Any]]:
+    """
+    Return the gains before and after a change compared at the same operating points.
+
+    At the change's own sample (its error e and link angle x3) and at the start of the step
+    it falls in (e and x3 there, e.g. e = 1 at a unit step): the same (e, x3) through both
+    gain laws, so a difference is the change's, not the response's having moved on.
+    """
+    config = analysis.config
+    if config is None:
+        return []
+    laws = (config.controller(stamp_ns - 1, run), config.controller(stamp_ns, run))
+    out = []
+    for where, seg in (('change', at_change), ('step', step)):
+        if seg is None or not seg.start_state:
+            continue
+        e, x3 = seg.start_state['e'], seg.start_state['x3']
+        before, after = (frozen_at(analysis, law, e, x3) for law in laws)
+        delta = ({k: after[k] - before[k] for k, _ in OPERATING_POINT}
+                 if before is not None and after is not None else None)
+        out.append({'at': where, 'segment': seg.index, 'e': e, 'x3': x3,
+                    'before': before, 'after': after, 'delta': delta})
+    return out
+
+
 def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
-    """Return, per configuration change, the segments just before and after it compared."""
+    """
+    Return, per configuration change, the segments on both sides of it and its operating points.
+
+    ``metrics``: the step metrics of the segment just before and just after (same run);
+    ``operating_points``: the frozen loop by the gains before and after at the same (e, x3).
+    """
     segments = [segment_dict(s) for s in analysis.segments]
     out = []
     for (run, time_s), group in _change_groups(analysis):
@@ -126,8 +193,14 @@ def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
         after = [s for s in own if s['step_time_s'] >= time_s - 1e-12]
         b = before[-1] if before else None
         a = after[0] if after else None
+        results = {s.index: s for s in analysis.segments}
+        at_change = results.get(a['index']) if a is not None and \
+            abs(a['step_time_s'] - time_s) < 1e-9 else None
+        steps = [results[s['index']] for s in before if s['kind'] == 'step']
+        points = operating_points(analysis, run, int(group[0].stamp_ns or 0), at_change,
+                                  steps[-1] if steps else None)
         metrics = {}
-        for key, _label in COMPARED:
+        for key, _label in SEGMENT_COMPARED:
             vb = b[key] if b is not None else None
             va = a[key] if a is not None else None
             delta = va - vb if isinstance(va, float) and isinstance(vb, float) else None
@@ -135,7 +208,7 @@ def change_comparisons(analysis: BagAnalysis) -> List[Dict[str, Any]]:
         out.append({'run': run, 'time_s': time_s, 'changes': [_change_text(c) for c in group],
                     'before_segment': b['index'] if b is not None else None,
                     'after_segment': a['index'] if a is not None else None,
-                    'metrics': metrics})
+                    'metrics': metrics, 'operating_points': _plain(points)})
     return out
 
 
@@ -181,11 +254,21 @@ def gaps_summary(analysis: BagAnalysis) -> Dict[str, Any]:
 
 
 def runs_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
-    """Return the runs of the bag: why each starts, its samples and length."""
+    """Return the runs of the bag: why each starts, its samples, length and reference."""
+    refs = {ref.run: ref for ref in analysis.references}
     return [{'index': r.index, 'reason': r.reason, 'samples': r.samples,
              'duration_s': (r.last_stamp_ns - r.first_stamp_ns) * 1e-9,
              'first_sample_s': r.relative_s(r.first_stamp_ns),
-             'start_stamp_s': r.first_stamp_ns * 1e-9} for r in analysis.runs]
+             'start_stamp_s': r.first_stamp_ns * 1e-9,
+             'reference': _plain(asdict(refs[r.index])) if r.index in refs else None}
+            for r in analysis.runs]
+
+
+def coverage_table(analysis: BagAnalysis) -> List[Dict[str, Any]]:
+    """Return each topic's coverage of each run: count, expected at its rate, first, last."""
+    return [{'run': c.run, 'topic': c.topic, 'count': c.count, 'expected': c.expected,
+             'period_s': c.period_s, 'first_s': c.first_s, 'last_s': c.last_s}
+            for c in analysis.coverage]
 
 
 def config_dict(analysis: BagAnalysis) -> Dict[str, Any]:
@@ -226,6 +309,7 @@ def bag_dict(analysis: BagAnalysis) -> Dict[str, Any]:
         'config_changes': changes_table(config.changes,
                                         lambda run, stamp: _relative(analysis, run, stamp)),
         'runs': runs_table(analysis),
+        'coverage': coverage_table(analysis),
         'change_comparisons': change_comparisons(analysis),
         'monitor_summary': _monitor_summary(analysis),
         'options': {'band': analysis.options.band,
@@ -359,10 +443,16 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
     lines.append(f'- preset of the recorded configuration: `{doc["preset"]}`; monitor pole '
                  f'model: {_fmt(cfg["pole_model_monitor"])}')
     lines.append('')
-    if analysis.result is not None:
+    if analysis.result is not None and doc['preset'] == 'paper':
         lines += ['### First step against the paper (`ebac_reproduce --mode sampled` keys)', '',
                   '```', format_table(analysis.result, f'bag {doc["label"]}, first step'),
                   '```', '']
+    if analysis.references:
+        lines += ['### Each run against the sampled simulation of its own configuration', '',
+                  '```']
+        for ref in analysis.references:
+            lines += [reference_table(ref, f'run {ref.run}, segment {ref.segment}'), '']
+        lines += ['```', '']
     lines += ['### Segments', '',
               f'Band {doc["options"]["band"]:g}; a segment runs from a step of r or an accepted '
               f'gain change to the next one (or {doc["options"]["max_segment_s"]:g} s); '
@@ -377,8 +467,17 @@ def bag_markdown(doc: Dict[str, Any], analysis: BagAnalysis, figures: Sequence[P
             lines.append(md_table(('metric', 'before', 'after', 'change'),
                                   [(label, comp['metrics'][key]['before'],
                                     comp['metrics'][key]['after'], comp['metrics'][key]['delta'])
-                                   for key, label in COMPARED]))
+                                   for key, label in SEGMENT_COMPARED]))
             lines.append('')
+            for point in comp['operating_points']:
+                b, a = point['before'] or {}, point['after'] or {}
+                lines += [f'The frozen loop at the operating point of the {point["at"]} '
+                          f'(segment {point["segment"]}: e = {_fmt(point["e"])}, x3 = '
+                          f'{_fmt(point["x3"])} rad), gains before and after:', '',
+                          md_table(('quantity', 'before', 'after', 'change'),
+                                   [(label, b.get(key), a.get(key),
+                                     (point['delta'] or {}).get(key))
+                                    for key, label in OPERATING_POINT]), '']
     else:
         lines.append('None recorded.')
     lines.append('')
@@ -453,9 +552,9 @@ def _trajectories(analysis: BagAnalysis) -> Dict[str, Any]:
 
 def figure_markers(analysis: BagAnalysis) -> List[Tuple[float, str]]:
     """Return (sample time, label) of the configuration changes, for the figures."""
-    return [(time_s, ', '.join(f'{k}={new}' for c in group
-                               for k, (_old, new) in c.changed.items())[:40])
-            for (_run, time_s), group in _change_groups(analysis)]
+    return [(time_s, f'run {run}: ' + ', '.join(f'{k} {old} -> {new}' for c in group
+                                                for k, (old, new) in c.changed.items())[:60])
+            for (run, time_s), group in _change_groups(analysis)]
 
 
 def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
@@ -476,7 +575,8 @@ def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
             f'Step response from the bag (Fig. 10): {analysis.label}', markers))
         paths.append(fig.gains_figure(out_dir / f'{prefix}_gains.png', resp['t'], resp['e'],
                                       resp['k_p'], resp['k_v'],
-                                      f'E-BAC gains K_p(e), K_v(e): {analysis.label}'))
+                                      f'E-BAC gains K_p(e), K_v(e): {analysis.label}',
+                                      resp.get('run')))
     if len(poles.get('t', [])) >= 1:
         rows = [row[np.isfinite(row)] for row in poles['poles']]
         paths.append(fig.pole_map_figure(out_dir / f'{prefix}_fig11a_poles.png', poles['t'],
@@ -486,16 +586,20 @@ def bag_figures(out_dir: Path, analysis: BagAnalysis) -> List[Path]:
         paths.append(fig.bandwidth_figure(
             out_dir / f'{prefix}_fig12_bandwidth.png', dom['t'], dom['bandwidth_rad_s'],
             dom['bandwidth_3db_rad_s'], dom['wn_rad_s'],
-            'Bandwidth of the frozen loop (Fig. 12)', markers))
+            'Bandwidth of the frozen loop (Fig. 12)', markers, dom.get('run')))
         paths.append(fig.damping_figure(out_dir / f'{prefix}_fig13_damping.png', dom['t'],
                                         dom['e'], dom['zeta'], dom['wn_rad_s'],
                                         dom['bandwidth_rad_s'],
-                                        'Damping ratio vs error (Fig. 13)'))
+                                        'Damping ratio vs error (Fig. 13)', dom.get('run')))
     return paths
 
 
 def comparison_figure(out_dir: Path, analyses: Sequence[BagAnalysis]) -> Optional[Path]:
-    """Write the first step of every bag in one Fig. 10 (time from each bag's first step)."""
+    """
+    Write the first step of every bag in one Fig. 10 (time from each bag's first step).
+
+    Only that segment's samples (its own run, its own r): one colour per bag.
+    """
     from ebac_ros.tools import figures as fig
 
     runs: Dict[str, Dict[str, Any]] = {}
@@ -507,13 +611,15 @@ def comparison_figure(out_dir: Path, analyses: Sequence[BagAnalysis]) -> Optiona
             continue
         seg = steps[0]
         t0 = seg.metrics.step_time_s
-        keep = (resp['t'] >= t0) & (resp['t'] <= t0 + seg.duration_s)
+        keep = ((resp['t'] >= t0) & (resp['t'] <= t0 + seg.duration_s)
+                & (resp['run'] == seg.run))
         runs[a.label] = {k: np.asarray(v)[keep] for k, v in resp.items()}
         runs[a.label]['t'] = runs[a.label]['t'] - t0
     if len(runs) < 1:
         return None
     return fig.response_figure(out_dir / 'comparison_fig10_response.png', runs,
-                               'First step of each bag (Fig. 10)')
+                               'First step of each bag (Fig. 10)',
+                               't from the first step of each bag (s)')
 
 
 def _safe(label: str) -> str:
