@@ -18,7 +18,7 @@ import time
 from ebac_ros.bag import reader, schemas
 from ebac_ros.bag.recover import recover
 from ebac_ros.bag.writer import BagWriter, qos_profiles_yaml
-from ebac_ros.wire import cdr_batch
+from ebac_ros.wire import cdr_batch, losses, topics
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
@@ -135,12 +135,24 @@ def stop_with(proc, sig, timeout_s=20.0):
 
 
 def assert_exact_content(path, count, started_ns, finished_ns):
-    """Both readers see exactly ``count`` messages per topic, in order, with the sent values."""
+    """
+    Both readers see exactly ``count`` messages per topic, in order, with the sent values.
+
+    Returns the number of the recorder's losses records in the bag.
+    """
     with AnyReader([Path(path)], default_typestore=TYPESTORE) as bag:
         got = {topic: [] for topic in TOPICS}
+        records = []
         for connection, timestamp, raw in bag.messages():
-            got[connection.topic].append((timestamp, bag.deserialize(raw, connection.msgtype)))
+            msg = bag.deserialize(raw, connection.msgtype)
+            if connection.topic == topics.RECORDER_LOSSES:
+                records.append(losses.parse_losses(msg.data))
+            else:
+                got[connection.topic].append((timestamp, msg))
     assert {t: len(v) for t, v in got.items()} == {t: count for t in TOPICS}
+    # the recorder's last word on losses: nothing missed, every message taken
+    assert records and records[-1].final and not any(r.final for r in records[:-1])
+    assert records[-1].topics == {t: losses.TopicLosses(count, 0, 0) for t in TOPICS}
     for i, (_t, msg) in enumerate(got['/joint_states']):
         assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (i, 1000 * i)
         assert list(msg.name) == ['motor_joint', 'link_joint']
@@ -155,7 +167,7 @@ def assert_exact_content(path, count, started_ns, finished_ns):
         assert started_ns <= times[0] and times[-1] <= finished_ns
 
     seen = dict.fromkeys(TOPICS, 0)
-    for item in read_ros2_messages(str(path)):
+    for item in read_ros2_messages(str(path), topics=TOPICS):
         i = seen[item.channel.topic]
         if item.channel.topic == '/joint_states':
             assert item.ros_msg.header.stamp.sec == i
@@ -169,13 +181,16 @@ def assert_exact_content(path, count, started_ns, finished_ns):
 
     with open(path, 'rb') as stream:
         summary = make_reader(stream).get_summary()
-    assert summary.statistics.message_count == 2 * count
+    assert summary.statistics.message_count == 2 * count + len(records)
     for channel in summary.channels.values():
+        if channel.topic == topics.RECORDER_LOSSES:
+            continue
         (profile,) = yaml.safe_load(channel.metadata['offered_qos_profiles'])
         assert profile['reliability'] == 'reliable' and profile['durability'] == 'volatile'
         type_name = summary.schemas[channel.schema_id].name
         # the graph's hash (rclpy) equals the typestore's (rosbags)
         assert channel.metadata['topic_type_hash'] == schemas.type_hash(type_name)
+    return len(records)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
@@ -208,13 +223,13 @@ def test_recorder_stops_cleanly_and_records_everything(ros_env, tmp_path, sig):
     assert f'Recording to {bag_dir if directory_mode else path}' in log
     assert f'/joint_states: {N}' in log and f'/effort_controller/commands: {N}' in log
     assert reader.summary(path) is not None
-    assert_exact_content(path, N, started_ns, finished_ns)
+    records = assert_exact_content(path, N, started_ns, finished_ns)
     if directory_mode:
         info = yaml.safe_load((bag_dir / 'metadata.yaml').read_text())
         info = info['rosbag2_bagfile_information']
-        assert info['version'] == 9 and info['message_count'] == 2 * N
+        assert info['version'] == 9 and info['message_count'] == 2 * N + records
         with AnyReader([bag_dir], default_typestore=TYPESTORE) as bag:
-            assert bag.message_count == 2 * N
+            assert bag.message_count == 2 * N + records
 
 
 def complete_chunk_messages(path):

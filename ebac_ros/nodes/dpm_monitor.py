@@ -6,12 +6,12 @@ It freezes psi(x3) and the gains K_p(e), K_v(e) of a sample and calls
 :func:`ebac_ros.core.sampled.analyze_sampled` (the sampled loop that runs, at the command delay
 measured from the records' ``state_age_s``, with its delay margin); it publishes ``~/poles``,
 ``~/dominant``, ``~/sampled_poles`` (README topic table) with the sample stamp, ``~/markers``,
-``~/config`` and ``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
+``~/config``, ``~/losses`` (:mod:`ebac_ros.wire.losses`: the input records it never got) and
+``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
 ``/ebac_controller/state``, taken in bounded batches every ``input_period_s`` from a hidden
-node's subscription that no executor spins; records lost to a full queue are counted. Reports
-are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
-``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
-``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``.
+node's subscription that no executor spins. Reports are decimated by ``period_s``. The model
+is the ``model_node``'s ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters
+after ``MODEL_FETCH_TIMEOUT_S``; records wait for the model and for ``wait_for_readers``.
 """
 
 
@@ -32,14 +32,17 @@ from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import run_node, shutdown_safe
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
-from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
-                                MONITOR_INPUT_QOS)
+from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, LOSSES_QOS,
+                                MARKERS_QOS, MONITOR_INPUT_QOS)
 from ebac_ros.preset import build_model, model_from_record, PARAMETERS
 from ebac_ros.wire import topics
 from ebac_ros.wire.config import config_topic, full_node_name, parse_config
+from ebac_ros.wire.losses import losses_text, LossRecord, SequenceGaps, TopicLosses
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
@@ -139,8 +142,12 @@ class DpmMonitor(TableParameters, Node):
             use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
         self._input_topic = f'{self._controller_node}/state'
         self._controller_state_sub: Any = None
-        self._last_sequence: Optional[int] = None
-        self._lost = 0
+        self._input_gaps = SequenceGaps()
+        self._lost_event: Any = None
+        self._dds_lost = 0
+        self._losses_pub = self.create_publisher(String, '~/losses', LOSSES_QOS)
+        self._losses_sequence = 0
+        self._losses_published: Optional[TopicLosses] = None
         self._last_input_s: Optional[float] = None   # monotonic time of the last record taken
         self._ages: Deque[float] = collections.deque(maxlen=DELAY_WINDOW)
         self._stamp_steps: Deque[int] = collections.deque(maxlen=101)
@@ -194,7 +201,12 @@ class DpmMonitor(TableParameters, Node):
         self._config_pub.publish(self._values, self._last_published_ns)
 
     def destroy_node(self) -> None:
-        """Destroy the hidden input node with this one."""
+        """Publish the final loss counts; destroy the hidden input node with this one."""
+        if self.context.ok():
+            self._publish_losses(final=True)
+        if self._lost_event is not None:
+            self._lost_event.destroy_when_not_in_use()
+            self._lost_event = None
         self._input_node.destroy_node()
         super().destroy_node()
 
@@ -243,8 +255,15 @@ class DpmMonitor(TableParameters, Node):
         if self._input_node.count_publishers(self._input_topic) == 0:
             return False
         # Never called: the input node is not spun; _on_input_timer takes the queue.
-        self._controller_state_sub = self._input_node.create_subscription(
+        sub = self._input_node.create_subscription(
             JointState, self._input_topic, _not_spun, MONITOR_INPUT_QOS, raw=True)
+        self._controller_state_sub = sub
+        try:
+            with sub.handle:
+                self._lost_event = _rclpy.EventHandle(
+                    sub.handle, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+        except UnsupportedEventTypeError:
+            pass                                # an rmw without it: sequence numbers only
         return True
 
     def _readers_missing(self) -> bool:
@@ -293,17 +312,13 @@ class DpmMonitor(TableParameters, Node):
                 age_s = conv.state_age_s(data)
                 if age_s == age_s:
                     self._ages.append(age_s)
-                sequence = info.get('publication_sequence_number')
-                if isinstance(sequence, int):
-                    last = self._last_sequence
-                    if last is not None and sequence > last + 1:
-                        self._lost += sequence - last - 1
-                        self._warn_lost()
-                    self._last_sequence = sequence
+                if self._input_gaps.observe(info.get('publication_sequence_number')):
+                    self._warn_lost()
                 self._on_controller_state_raw(data)
 
     def _warn_lost(self) -> None:
-        self._last_problem = f'{self._lost} controller records lost (input queue overflowed)'
+        self._last_problem = (f'{self._input_gaps.missed} controller records lost (input '
+                              'queue overflowed)')
         now_s = time.monotonic()
         if now_s - self._last_lost_warn_s >= LOST_WARN_PERIOD_S:
             self._last_lost_warn_s = now_s
@@ -427,7 +442,31 @@ class DpmMonitor(TableParameters, Node):
         self.get_logger().warning(message, throttle_duration_sec=1.0)
 
     def _on_diagnostics_timer(self) -> None:
+        self._publish_losses(final=False)
         self._publish_diagnostic()
+
+    def losses(self) -> TopicLosses:
+        """Return the loss counts of the controller records so far."""
+        event = self._lost_event
+        if event is not None:
+            with event:
+                status = event.take_event()
+            if status is not None:
+                self._dds_lost = int(status.total_count)
+        gaps = self._input_gaps
+        return TopicLosses(received=gaps.received, missed=gaps.missed, dds_lost=self._dds_lost)
+
+    def _publish_losses(self, final: bool) -> None:
+        """Publish a ``~/losses`` record when the counts changed (always when ``final``)."""
+        counts = self.losses()
+        if not final and counts == self._losses_published:
+            return
+        self._losses_published = counts
+        record = LossRecord(node=self.get_fully_qualified_name(),
+                            sequence=self._losses_sequence, final=final,
+                            topics={self._input_topic: counts})
+        self._losses_sequence += 1
+        self._losses_pub.publish(String(data=losses_text(record)))
 
     def _input_silence_s(self) -> float:
         """Return the wall time since the last controller record was taken (0 before any)."""
@@ -466,7 +505,8 @@ class DpmMonitor(TableParameters, Node):
         status.values = [
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),
-            KeyValue(key='lost_controller_records', value=str(self._lost)),
+            KeyValue(key='lost_controller_records', value=str(self._input_gaps.missed)),
+            KeyValue(key='dds_lost_controller_records', value=str(self._dds_lost)),
             KeyValue(key='model_source', value=self._model_source or 'pending'),
             KeyValue(key='controller_node', value=self._controller_node),
             KeyValue(key='pole_model', value=str(self._values['pole_model'])),

@@ -4,14 +4,14 @@ Record topics into a rosbag2-compatible MCAP bag: node ``/mcap_recorder``.
 The recorder subscribes to each requested topic once it appears in the graph, with the type its
 publishers use, a QoS that matches every offer (reliable only when all publishers are, as
 rosbag2 adapts) and ``raw=True``, on a hidden node that a timer drains every ``TAKE_PERIOD_S``
-(no wake-up per message), so the CDR bytes are written exactly as received; the offered
-QoS and the type hash go into the channel metadata. The nodes' latched ``~/config`` topics are
-recorded transient-local when every publisher offers it, so a bag describes itself.
+(no wake-up per message), so the CDR bytes are written exactly as received; the offered QoS
+and the type hash go into the channel metadata.
 
-Log times are reception times on the system clock, also under ``use_sim_time``; chunks close
-at ``chunk_size_bytes`` and at least every ``flush_period_s``, so after a SIGKILL every chunk
-finished before is recoverable (``ebac_recover_bag``). On SIGINT or SIGTERM (once or twice) the
-queued messages are written, then the summary, and the file is closed. Details: docs/bag.md.
+Log times are reception times; chunks close at ``chunk_size_bytes`` and at least every
+``flush_period_s``, so after a SIGKILL every chunk finished before is recoverable. On SIGINT or
+SIGTERM (once or twice) the queued messages are written, then the summary, and the file is
+closed. What its publishers sent and it never took is counted per topic (``~/losses`` records
+in the bag, the last at close, and ``/diagnostics``; :mod:`ebac_ros.wire.losses`; docs/bag.md).
 """
 
 import os
@@ -26,15 +26,20 @@ from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe
 from ebac_ros.nodes.message_types import message_class
-from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
-from ebac_ros.wire import topics
+from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, LOSSES_QOS, recording_qos, TOPIC_QOS
+from ebac_ros.wire import cdr, topics
+from ebac_ros.wire.losses import (losses_text, losses_topic, LossRecord, SequenceGaps,
+                                  TopicLosses)
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
 from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 #: The package's topics (contract table), /parameter_events, /diagnostics and /clock.
 DEFAULT_TOPICS = list(TOPIC_QOS)
@@ -118,6 +123,15 @@ class McapRecorder(Node):
             use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
         self._skipped: Set[str] = set()
         self._write_errors = 0
+        # Per recorded topic: the gaps in its writers' sequence numbers, and DDS's sample-lost
+        # status (polled, not waited on: the input node is not spun).
+        self._gaps: Dict[str, SequenceGaps] = {}
+        self._lost_events: Dict[str, Any] = {}
+        self._dds_lost: Dict[str, int] = {}
+        self._losses_topic = losses_topic(self.get_fully_qualified_name())
+        self._losses_sequence = 0
+        self._losses_written: Optional[Dict[str, TopicLosses]] = None
+        self._losses_pub = self.create_publisher(String, self._losses_topic, LOSSES_QOS)
         self._started_s = time.monotonic()
         # Timers on the steady clock: they must run under use_sim_time before /clock exists.
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -176,7 +190,8 @@ class McapRecorder(Node):
         if self._writer is None:
             return
         missing = [t for t in self._wanted
-                   if t not in self._subscriptions_by_topic and t not in self._skipped]
+                   if t not in self._subscriptions_by_topic and t not in self._skipped
+                   and t != self._losses_topic]
         if not missing:
             return
         types = dict(self.get_topic_names_and_types())
@@ -202,8 +217,18 @@ class McapRecorder(Node):
             offered = [info.qos_profile for info in publishers]
             self._writer.add_topic(topic, type_name, qos_profiles_yaml(offered),
                                    str(publishers[0].topic_type_hash))
-            self._subscriptions_by_topic[topic] = self._input_node.create_subscription(
+            subscription = self._input_node.create_subscription(
                 msg_type, topic, _not_spun, recording_qos(offered), raw=True)
+            self._subscriptions_by_topic[topic] = subscription
+            self._gaps[topic] = SequenceGaps()
+            self._dds_lost[topic] = 0
+            try:
+                with subscription.handle:
+                    self._lost_events[topic] = _rclpy.EventHandle(
+                        subscription.handle,
+                        QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+            except UnsupportedEventTypeError:
+                pass                            # an rmw without it: sequence numbers only
             self.get_logger().info(f'Recording {topic} ({type_name})')
 
     def _take(self) -> None:
@@ -226,6 +251,7 @@ class McapRecorder(Node):
                 with subscription.handle:
                     taken = subscription.handle.take_message(subscription.msg_type, True)
                 if taken is not None:
+                    self._gaps[name].observe(taken[1].get('publication_sequence_number'))
                     self._write(writer, name, taken[0], taken[1])
                     taken_total += 1
                     pending = True
@@ -249,10 +275,46 @@ class McapRecorder(Node):
                 self._write_errors += 1
                 self.get_logger().error(f'Cannot write to {self._writer.mcap_path}: {err}')
 
+    def _poll_lost_events(self) -> None:
+        for topic, event in self._lost_events.items():
+            with event:
+                status = event.take_event()
+            if status is not None:
+                self._dds_lost[topic] = int(status.total_count)
+
+    def losses(self) -> Dict[str, TopicLosses]:
+        """Return the loss counts of each recorded topic so far."""
+        self._poll_lost_events()
+        return {topic: TopicLosses(received=gaps.received, missed=gaps.missed,
+                                   dds_lost=self._dds_lost.get(topic, 0))
+                for topic, gaps in self._gaps.items()}
+
+    def _record_losses(self, writer: BagWriter, final: bool) -> Dict[str, TopicLosses]:
+        """Write a losses record into the bag and publish it, when the counts changed."""
+        counts = self.losses()
+        if not final and counts == self._losses_written:
+            return counts
+        record = LossRecord(node=self.get_fully_qualified_name(),
+                            sequence=self._losses_sequence, final=final, topics=counts)
+        text = losses_text(record)
+        self._losses_sequence += 1
+        self._losses_written = counts
+        writer.add_topic(self._losses_topic, 'std_msgs/msg/String',
+                         qos_profiles_yaml([LOSSES_QOS]))
+        now_ns = time.time_ns()
+        self._write(writer, self._losses_topic, cdr.pack_string(text),
+                    {'received_timestamp': now_ns, 'source_timestamp': now_ns})
+        if self.context.ok():
+            self._losses_pub.publish(String(data=text))
+        return counts
+
     def _publish_diagnostics(self) -> None:
         writer = self._writer
         if writer is None:
             return
+        losses = self._record_losses(writer, final=False)
+        missed = sum(c.missed for c in losses.values())
+        dds_lost = sum(c.dds_lost for c in losses.values())
         counts = writer.message_counts
         waiting = [t for t in self._wanted
                    if t not in self._subscriptions_by_topic and t not in self._skipped]
@@ -262,6 +324,11 @@ class McapRecorder(Node):
         if self._write_errors:
             status.level = DiagnosticStatus.ERROR
             status.message = f'{self._write_errors} messages could not be written'
+        elif missed or dds_lost:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'{missed} messages missed by sequence numbers, {dds_lost} '
+                              f'lost by DDS count, on '
+                              f'{sum(1 for c in losses.values() if c.lossy)} topics')
         else:
             status.level = DiagnosticStatus.OK
             status.message = (f'{writer.message_count} messages on {len(counts)} topics'
@@ -276,7 +343,13 @@ class McapRecorder(Node):
             KeyValue(key='bytes_written', value=str(size)),
             KeyValue(key='elapsed_s', value=f'{time.monotonic() - self._started_s:.1f}'),
             KeyValue(key='waiting_for', value=' '.join(waiting)),
-        ] + [KeyValue(key=f'count {topic}', value=str(n)) for topic, n in counts.items()]
+            KeyValue(key='missed', value=str(missed)),
+            KeyValue(key='dds_lost', value=str(dds_lost)),
+        ] + [KeyValue(key=f'count {topic}', value=str(n)) for topic, n in counts.items()] + [
+            KeyValue(key=f'missed {topic}', value=str(c.missed))
+            for topic, c in losses.items() if c.missed] + [
+            KeyValue(key=f'dds_lost {topic}', value=str(c.dds_lost))
+            for topic, c in losses.items() if c.dds_lost]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
@@ -289,14 +362,20 @@ class McapRecorder(Node):
             return
         # What DDS delivered but the executor had not handed over yet: into the bag too.
         drained = self._drain(writer, SHUTDOWN_DRAIN_LIMIT)
+        losses = self._record_losses(writer, final=True)
         self._writer = None
+        for event in self._lost_events.values():
+            event.destroy_when_not_in_use()
+        self._lost_events = {}
         for subscription in self._subscriptions_by_topic.values():
             self._input_node.destroy_subscription(subscription)
         self._subscriptions_by_topic = {}
         writer.close()
         counts = ', '.join(f'{topic}: {n}' for topic, n in writer.message_counts.items())
+        missed = ', '.join(f'{topic}: {c.missed}' for topic, c in losses.items() if c.missed)
         quiet_logger(self).info(f'Closed {writer.path}: {writer.message_count} messages '
-                                f'({counts or "none"}; {drained} taken at shutdown)')
+                                f'({counts or "none"}; {drained} taken at shutdown; '
+                                f'missed {missed or "none"})')
 
     def destroy_node(self) -> None:
         """Close the bag, then destroy the node and its hidden input node."""

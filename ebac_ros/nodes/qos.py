@@ -39,6 +39,7 @@ CLOCK_QOS = profile_of(spec.CLOCK)
 DIAGNOSTICS_QOS = profile_of(spec.DIAGNOSTICS)
 MARKERS_QOS = profile_of(spec.MARKERS)
 CONFIG_QOS = profile_of(spec.CONFIG)
+LOSSES_QOS = profile_of(spec.LOSSES)
 #: /parameter_events as rclpy publishes it.
 PARAMETER_EVENTS_QOS = qos_profile_parameter_events
 

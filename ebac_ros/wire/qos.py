@@ -54,6 +54,9 @@ MARKERS = QosSpec(10)
 #: Each node's ``~/config`` record: latched like /robot_description.
 CONFIG = QosSpec(CONFIG_DEPTH, latched=True)
 
+#: Each reader's ``~/losses`` counts (wire/losses.py): latched, the newest few are enough (each
+#: record holds the totals so far).
+LOSSES = QosSpec(10, latched=True)
 #: The QoS of each topic of the package (the README's topic table); /parameter_events is
 #: rclpy's own profile (nodes/qos.py).
 TOPIC_QOS = {
@@ -69,4 +72,6 @@ TOPIC_QOS = {
     '/joint_sim/config': CONFIG,
     '/ebac_controller/config': CONFIG,
     '/dpm_monitor/config': CONFIG,
+    topics.MONITOR_LOSSES: LOSSES,
+    topics.RECORDER_LOSSES: LOSSES,
 }

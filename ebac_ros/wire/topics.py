@@ -15,6 +15,9 @@ DOMINANT = '/dpm_monitor/dominant'
 MARKERS = '/dpm_monitor/markers'
 DIAGNOSTICS = '/diagnostics'
 PARAMETER_EVENTS = '/parameter_events'
+#: What the monitor and the recorder did not take of what was sent to them (wire/losses.py).
+MONITOR_LOSSES = '/dpm_monitor/losses'
+RECORDER_LOSSES = '/mcap_recorder/losses'
 
 MOTOR_JOINT = 'motor_joint'
 LINK_JOINT = 'link_joint'

@@ -7,7 +7,10 @@ one. The model, gains and reference come from the nodes' config topics and the c
 state (x3, x4 included); every number comes from the core: :func:`~ebac_ros.core.step_metrics`
 per segment, :func:`~ebac_ros.core.analyze_poles` for the poles. A number is given only when
 the bag holds the data it needs; otherwise it is NaN (``null`` in JSON) and the reason is
-listed in ``problems``.
+listed in ``problems``. So is every nonzero loss count of a reader, from the last
+``/mcap_recorder/losses`` and ``/dpm_monitor/losses`` record in the bag
+(:mod:`ebac_ros.wire.losses`): messages the recorder's or the monitor's publishers sent that it
+never took.
 """
 
 from dataclasses import dataclass, field, replace
@@ -31,7 +34,8 @@ from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
-from ebac_ros.wire import topics
+from ebac_ros.wire import cdr, topics
+from ebac_ros.wire.losses import loss_problems, LossRecord, parse_losses
 import numpy as np
 
 TOPICS = {
@@ -40,7 +44,9 @@ TOPICS = {
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
-READ_TOPICS = tuple(TOPICS.values()) + tuple(CONFIG_TOPICS)
+#: The readers' loss counts (wire/losses.py).
+LOSS_TOPICS = (topics.RECORDER_LOSSES, topics.MONITOR_LOSSES)
+READ_TOPICS = tuple(TOPICS.values()) + tuple(CONFIG_TOPICS) + LOSS_TOPICS
 #: Poles kept per monitor message (the paper's loop has 4 after the hidden pair is removed).
 POLE_WIDTH = 12
 #: Controller states kept for pairing the monitor's messages by stamp.
@@ -265,6 +271,8 @@ class BagAnalysis:
     traces: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict)
     problems: List[str] = field(default_factory=list)
     problem_records: List[Problem] = field(default_factory=list)
+    #: The last loss record of each reader node in the bag (its totals).
+    losses: Dict[str, LossRecord] = field(default_factory=dict)
     elapsed_s: float = 0.0
     messages_read: int = 0
     model_zeros: List[complex] = field(default_factory=list)
@@ -428,6 +436,8 @@ class BagAnalyzer:
                 configs.append(message)
                 if CONFIG_TOPICS[topic] == MODEL_NODE:
                     self._reset_marker(message)
+            elif topic in LOSS_TOPICS:
+                self._on_losses(topic, message[2])
             else:
                 data.append(message)
         # the runs of this chunk first: a configuration belongs to the run it was recorded in
@@ -507,6 +517,17 @@ class BagAnalyzer:
                 present = int(((tail > a) & (tail < b)).sum())
             self._gap_kinds.append(('recorder' if present else 'loop', missing))
         self._gaps_classified = len(gaps)
+
+    def _on_losses(self, topic: str, raw: bytes) -> None:
+        """Keep each reader's newest loss record (the counts are totals)."""
+        try:
+            record = parse_losses(cdr.unpack_string(raw))
+        except (ValueError, EbacError):
+            self._undecodable(topic, 1)
+            return
+        last = self.out.losses.get(record.node)
+        if last is None or record.sequence >= last.sequence:
+            self.out.losses[record.node] = record
 
     def _undecodable(self, topic: str, n: int) -> None:
         if n:
@@ -821,6 +842,9 @@ class BagAnalyzer:
                 add(f'segment {seg.index} ({seg.kind} {at} in run {seg.run}): metrics absent: '
                     f'{reason}', kind='metrics absent', run=seg.run,
                     start_s=start if math.isfinite(start) else None)
+        for node in sorted(out.losses):
+            for line in loss_problems(out.losses[node]):
+                add(line, kind=f'losses {node}')
         pc = out.pole_check
         if pc['mismatches']:
             add(f'{pc["mismatches"]} monitor pole message(s) differ from the '

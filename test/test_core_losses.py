@@ -1,0 +1,107 @@
+"""
+Loss counts from sequence numbers (ebac_ros/wire/losses.py) and the analysis's problems of them.
+
+The analysis test writes a synthetic bag of the paper preset (ebac_ros/tools/analysis/synthetic)
+and adds the recorder's and the monitor's ``~/losses`` records as the nodes write them.
+"""
+
+from ebac_ros.bag import qos_profiles_yaml
+from ebac_ros.preset import build_controller, build_model, load_preset
+from ebac_ros.tools.analysis.analyzer import analyze_bag
+from ebac_ros.tools.analysis.synthetic import CONFIG_NODES, RunBagWriter, sampled_run
+from ebac_ros.wire import qos as wire_qos
+from ebac_ros.wire import topics
+from ebac_ros.wire.cdr import pack_string
+from ebac_ros.wire.losses import (loss_problems, losses_text, losses_topic, LossRecord,
+                                  parse_losses, SequenceGaps, TopicLosses)
+import pytest
+
+pytestmark = pytest.mark.core
+
+
+def observe_all(numbers):
+    gaps = SequenceGaps()
+    found = [gaps.observe(n) for n in numbers]
+    return gaps, found
+
+
+def test_one_writer_gaps_are_counted_where_they_are():
+    gaps, found = observe_all([1, 2, 5, 6, 10])
+    assert found == [0, 0, 2, 0, 3]
+    assert (gaps.received, gaps.missed, gaps.streams) == (5, 5, 1)
+
+
+def test_a_late_reader_counts_from_its_first_sample():
+    # volatile: what was sent before the reader matched is not a loss of the reader
+    gaps, _ = observe_all([300, 301, 303])
+    assert gaps.missed == 1
+
+
+def test_two_writers_are_told_apart_by_their_numbering():
+    # writer A from 100 on, writer B joins at 1; interleaved, each with its own gaps
+    a = [100, 101, 103, 104, 108]          # missed 1 + 3
+    b = [1, 2, 3, 6, 7]                    # missed 2
+    interleaved = [x for pair in zip(a, b) for x in pair]
+    gaps, _ = observe_all(interleaved)
+    assert (gaps.received, gaps.missed, gaps.streams) == (10, 6, 2)
+
+
+def test_a_restarted_writer_starts_a_stream_and_no_number_is_no_gap():
+    gaps, _ = observe_all([1, 2, 3, 1, 2, None, 4])
+    # the restarted writer's 1, 2 continue nothing; None (no number from the rmw) is taken;
+    # 4 continues the first writer's 3
+    assert (gaps.received, gaps.missed, gaps.streams) == (7, 0, 2)
+
+
+def test_the_record_round_trips_and_names_every_nonzero_count():
+    record = LossRecord(node='/mcap_recorder', sequence=4, final=True, topics={
+        '/joint_states': TopicLosses(received=1761, missed=239, dds_lost=239),
+        '/clock': TopicLosses(received=2000, missed=0, dds_lost=0)})
+    assert parse_losses(losses_text(record)) == record
+    assert loss_problems(record) == [
+        '/mcap_recorder missed 239 message(s) on /joint_states (sequence numbers; 1761 taken)',
+        '/mcap_recorder: DDS reports 239 sample(s) lost on /joint_states']
+    assert losses_topic('/mcap_recorder') == topics.RECORDER_LOSSES
+    with pytest.raises(ValueError):
+        parse_losses('node: x\nsequence: 1\n')
+
+
+def _bag_with_losses(path, records):
+    values = load_preset('paper')
+    model = build_model(values['joint_sim'])
+    run = sampled_run(model, build_controller(values['ebac_controller']), 0.3, 1e-3,
+                      steps=[(0.0, 1.0)])
+    writer = RunBagWriter(path, model, None)
+    writer.configure({k: values[k] for k in CONFIG_NODES})
+    writer.write_run(run)
+    latched = qos_profiles_yaml([wire_qos.LOSSES.offered_profile()])
+    for i, record in enumerate(records):
+        topic = losses_topic(record.node)
+        writer.writer.add_topic(topic, 'std_msgs/msg/String', latched)
+        writer.writer.write(topic, pack_string(losses_text(record)),
+                            writer.log_offset_ns + 10 ** 9 + i)
+    writer.close()
+    return path
+
+
+def test_the_analysis_lists_each_nonzero_count_of_the_last_records(tmp_path):
+    early = LossRecord('/mcap_recorder', 0, False, {
+        topics.JOINT_STATES: TopicLosses(100, 5, 0)})
+    last = LossRecord('/mcap_recorder', 1, True, {
+        topics.JOINT_STATES: TopicLosses(290, 10, 3),
+        topics.CONTROLLER_STATE: TopicLosses(300, 0, 0)})
+    monitor = LossRecord('/dpm_monitor', 7, False, {
+        topics.CONTROLLER_STATE: TopicLosses(250, 50, 0)})
+    analysis = analyze_bag(_bag_with_losses(tmp_path / 'lossy.mcap', [early, last, monitor]))
+    listed = [p for p in analysis.problems if 'missed' in p or 'DDS reports' in p]
+    assert listed == loss_problems(monitor) + loss_problems(last)
+    assert len(listed) == 3 and '10 message(s) on /joint_states' in listed[1]
+    assert analysis.losses['/mcap_recorder'] == last
+
+
+def test_the_analysis_lists_no_loss_when_every_count_is_zero(tmp_path):
+    clean = LossRecord('/mcap_recorder', 0, True, {
+        topics.JOINT_STATES: TopicLosses(301, 0, 0)})
+    analysis = analyze_bag(_bag_with_losses(tmp_path / 'clean.mcap', [clean]))
+    assert not [p for p in analysis.problems if 'missed' in p or 'DDS reports' in p]
+    assert analysis.losses['/mcap_recorder'] == clean
