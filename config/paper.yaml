@@ -10,6 +10,9 @@ joint_sim:
     clock_mode: lockstep
     substeps: 1
     initial_state: [0.0, 0.0, 0.0, 0.0]
+    # A link past 10 turns is a diverging loop (the case study's step moves it 0.014 rad):
+    # the run stops with an ERROR instead of publishing the divergence as data.
+    max_link_turns: 10.0
     plant:
       model: coefficients
       a1: 1.0
@@ -39,6 +42,9 @@ ebac_controller:
     k_vf: 5.5
     kp_law: quadratic
     kv_law: exp
+    # The case study's unit step commands at most |v| = 1 (v = r at t = 0, then less): 10 x
+    # that leaves its numbers untouched and keeps a diverging loop's command finite and bounded.
+    effort_limit: 10.0
     reference_source: profile
     step_time_s: 0.0
     step_initial: 0.0

@@ -27,6 +27,8 @@ joint_sim:
     clock_mode: lockstep
     substeps: 4
     initial_state: [0.0, 0.0, 0.0, 0.0]
+    # The arm of a flexible-joint module does not turn 10 times in a step: a diverging loop.
+    max_link_turns: 10.0
     plant:
       model: physical
       j_m_kgm2: 0.0018

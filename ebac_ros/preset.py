@@ -118,6 +118,10 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                  'command drives joint i + 1', 1, 64, read_only=True),
         'command_timeout_s': ParamSpec(0.05, 'Real time: a command older than this is stale and '
                                        'the drive input goes to 0 (s)', 1e-4, 10.0),
+        'max_link_turns': ParamSpec(10.0, 'End the run (ERROR on /diagnostics with the reason, '
+                                    'exit 0) when the link angle |x3| exceeds this many turns '
+                                    'or a state is not finite: a diverging loop, not data '
+                                    '(0 = no bound)', 0.0, 1e9),
         **_MODEL,
     },
     'ebac_controller': {
@@ -132,7 +136,8 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
         'kv_law': ParamSpec('exp', 'Velocity-gain law (Table 1)',
                             choices=('exp', 'inverse_abs', 'inverse_quadratic', 'sech', 'tanh',
                                      'constant')),
-        'effort_limit': ParamSpec(1e12, 'Limit on |command| (drive input units)', 1e-12, 1e300),
+        'effort_limit': ParamSpec(10.0, 'Limit on |command| (drive input units); the paper '
+                                  "case study's unit step commands at most 1", 1e-12, 1e300),
         'reference_source': ParamSpec('profile', '"profile" (built-in step) or "topic" '
                                       '(~/reference)', choices=('profile', 'topic')),
         'step_time_s': ParamSpec(0.0, 'Built-in step: time of the step (s)', 0.0, 1e7),

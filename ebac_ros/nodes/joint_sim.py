@@ -8,10 +8,10 @@ analysis) and ``/diagnostics`` with the state-to-command round trip, subscribes
 ``/effort_controller/commands`` and serves ``~/reset``; ``joint_count`` N > 1 runs N identical,
 independent joints in one message (:func:`ebac_ros.nodes.conversions.joint_names`). Lockstep:
 sample k is published at sim time k * period_s and the joint waits for its command however late
-(a stall after ``lockstep_timeout_s`` is an ERROR, time holds), so a run is exactly
-``simulate_sampled``; the node is the clock. Real time: a deadline loop on the steady clock; a
-command older than ``command_timeout_s`` becomes 0, samples a late wake-up missed are skipped and
-counted. It waits for its readers first (``wait_for_*``, ``start_delay_s``); more in the README.
+(a stall after ``lockstep_timeout_s`` is an ERROR, time holds): a run is exactly
+``simulate_sampled``. Real time: a deadline loop; a command older than ``command_timeout_s``
+becomes 0, samples a late wake-up missed are skipped and counted. A link beyond
+``max_link_turns`` or a non-finite state ends the run with an ERROR (divergence); README.
 """
 
 import math
@@ -207,6 +207,9 @@ class JointSim(TableParameters, Node):
         self._started_loop = False
         self._done = False
         self._stalled_since_s: Optional[float] = None
+        # Why the run was stopped early (a state beyond the physical bound), '' while it runs.
+        self._diverged = ''
+        self._max_link_rad = 2.0 * math.pi * float(values['max_link_turns'])
         # The per-sample loops test a flag, not Context.ok(), which takes a lock each time.
         self._running = True
         self.context.on_shutdown(self._on_context_shutdown)
@@ -232,6 +235,7 @@ class JointSim(TableParameters, Node):
 
     def _on_parameters_set(self, params: List[Parameter]) -> None:
         self._values = read_all(self, TABLE)
+        self._max_link_rad = 2.0 * math.pi * float(self._values['max_link_turns'])
         self._next_clock_ns = min(self._next_clock_ns, self._sim.step_index * self._dt_ns)
         # None of the writable parameters changes the trajectory; the record says what is set.
         self._config_pub.publish(_record(self._values), self._sim.step_index * self._dt_ns)
@@ -289,6 +293,9 @@ class JointSim(TableParameters, Node):
                                   else 'no command yet') + ': drive input 0'
             problem = True
         self._reported = counts
+        if self._diverged:
+            self._publish_diagnostic(DiagnosticStatus.ERROR, self._diverged)
+            return
         if self._stalled_since_s is not None:
             self._publish_diagnostic(DiagnosticStatus.ERROR, self._stall_message())
             return
@@ -327,6 +334,7 @@ class JointSim(TableParameters, Node):
                      value=f'{self._applied_delay.percentile_ms(99) * 1e6 / self._dt_ns:.0f}'),
             KeyValue(key='applied_delay_max_samples',
                      value=f'{self._applied_delay.max_ms() * 1e6 / self._dt_ns:.0f}'),
+            KeyValue(key='stop_reason', value=self._diverged),
         ]
         array = DiagnosticArray(status=[status])
         stamp_ns = (self._sim.step_index * self._dt_ns if self._lockstep
@@ -342,6 +350,32 @@ class JointSim(TableParameters, Node):
     def _duration_reached(self) -> bool:
         duration_ns = int(round(float(self._values['duration_s']) * conv.NS_PER_S))
         return duration_ns > 0 and self._sim.step_index * self._dt_ns > duration_ns
+
+    def _check_bounds(self) -> bool:
+        """
+        Return True while every joint's state is within the physical bound.
+
+        Beyond it (|x3| over ``max_link_turns`` turns, or a state not finite) the loop is
+        diverging: the reason is kept, logged and published as an ERROR, and the run ends.
+        """
+        bound = self._max_link_rad
+        for index, sim in enumerate(self._sims or (self._sim,)):
+            x = sim.x
+            link = abs(float(x[2]))
+            # One sum tells a finite state (per sample: no loop over the elements).
+            finite = math.isfinite(float(x.sum()))
+            if finite and (link <= bound or bound <= 0.0):
+                continue
+            joint = f' of joint {index + 1}' if self._sims is not None else ''
+            what = (f'link angle |x3| = {link:.6g} rad{joint} beyond max_link_turns '
+                    f'{float(self._values["max_link_turns"]):g} ({bound:.6g} rad)' if finite
+                    else f'a state{joint} is not finite ({list(map(float, x))})')
+            self._diverged = (f'diverged at sim time {sim.t_s:.6f} s (sample '
+                              f'{sim.step_index}): {what}; run stopped')
+            self.get_logger().error(self._diverged)
+            self._publish_diagnostic(DiagnosticStatus.ERROR, self._diverged)
+            return False
+        return True
 
     def _apply_reset(self) -> None:
         self._reset_requested = False
@@ -460,7 +494,8 @@ class JointSim(TableParameters, Node):
         # The process is about to exit: let reliable subscribers acknowledge the last samples
         # (a slow reader may still need a retransmission). Acknowledgements come with the
         # writer's heartbeats, so this takes up to about a second; /clock gets a short wait.
-        flush_publishers(self, [self._state_pub])
+        flush_publishers(self, [self._state_pub] + (
+            [self._diagnostics_pub] if self._diverged else []))
         if self._clock_pub is not None:
             flush_publishers(self, [self._clock_pub], CLOCK_FLUSH_TIMEOUT_S)
 
@@ -470,7 +505,8 @@ class JointSim(TableParameters, Node):
         loop_s = max(self._loop_end_s, self._loop_start_s) - self._loop_start_s
         rate = f' ({self._samples / loop_s:.0f} samples/s)' if loop_s > 0.0 else ''
         quiet_logger(self).info(
-            f'done: {self._samples} samples in {loop_s:.3f} s{rate}, {self._missed} missed, '
+            (f'stopped ({self._diverged}): ' if self._diverged else 'done: ')
+            + f'{self._samples} samples in {loop_s:.3f} s{rate}, {self._missed} missed, '
             f'{self._stalls} stalls, {self._unsolicited} unsolicited, {self._rejected} rejected '
             f'commands, {self._overruns} skipped (late timer); '
             f'state-to-command round trip {self._latency.describe()}'
@@ -590,6 +626,8 @@ class JointSim(TableParameters, Node):
                 self._sim.step(self._command)
             else:
                 self._step_all()
+            if not self._check_bounds():
+                return
 
     def _step_all(self) -> None:
         """Advance every joint one sample, each with its own command held (N > 1)."""
@@ -641,6 +679,9 @@ class JointSim(TableParameters, Node):
                     self._sim.step(self._command)
                 else:
                     self._step_all()
+            if not self._check_bounds():
+                self._done = True
+                return
         if self._duration_reached():
             self._done = True
             return
