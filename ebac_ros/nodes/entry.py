@@ -17,6 +17,7 @@ import sys
 from typing import Any, Callable, List, Optional, Sequence, TypeVar, Union
 
 from ebac_ros.core.errors import EbacError
+from ebac_ros.nodes import start
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
@@ -29,7 +30,8 @@ NodeT = TypeVar('NodeT', bound=Node)
 BAD_PARAMETERS_EXIT = 2
 
 
-_signalled = []
+#: The signals this process got (shared with start.py, which notes those of the imports).
+_signalled = start.signalled
 
 
 def configure_middleware() -> None:
@@ -47,15 +49,9 @@ def configure_middleware() -> None:
         os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
 
 
-def _note(signum: int, _frame: Any) -> None:
-    """Note the signal; rclpy's own handler (chained before this one) shuts the context down."""
-    _signalled.append(signum)
-
-
 def install_quiet_signal_handlers() -> None:
     """Replace Python's SIGINT/SIGTERM handlers by ones that only note the signal."""
-    signal.signal(signal.SIGINT, _note)
-    signal.signal(signal.SIGTERM, _note)
+    start.install()
 
 
 def _ignore_signals() -> None:
@@ -119,6 +115,10 @@ def run_node(name: str, build: Callable[[], Union[NodeT, Sequence[Node]]],
     that ends by itself exit with code 0. Returns the exit code.
     """
     install_quiet_signal_handlers()
+    if _signalled:
+        # A signal while the node's modules were imported (start.py): end before starting.
+        _ignore_signals()
+        return 0
     configure_middleware()
     rclpy.init(args=args)
     node: Any = None

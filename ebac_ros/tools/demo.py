@@ -28,6 +28,7 @@ import tempfile
 import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from ebac_ros.nodes.start import signals_blocked
 from ebac_ros.wire import topics
 
 DURATION_S = 1.0
@@ -324,11 +325,14 @@ def run_demo(args: argparse.Namespace) -> int:
             overrides = log_dir / f'{name}_params.yaml'
             overrides.write_text(overrides_yaml(node_plan))
             logs[name] = open(log_dir / f'{name}.log', 'w')
-            procs[name] = subprocess.Popen(
-                [sys.executable, '-m', f'ebac_ros.nodes.{name}'] + ros_args(
-                    node_plan, plan.params_files, overrides),
-                env=env, stdin=subprocess.DEVNULL, stdout=logs[name],
-                stderr=subprocess.STDOUT, start_new_session=True)
+            # Started with SIGINT/SIGTERM blocked until the node's handlers are in place, so a
+            # Ctrl-C at any moment of its start-up ends it quietly (nodes/start.py).
+            with signals_blocked():
+                procs[name] = subprocess.Popen(
+                    [sys.executable, '-m', f'ebac_ros.nodes.{name}'] + ros_args(
+                        node_plan, plan.params_files, overrides),
+                    env=env, stdin=subprocess.DEVNULL, stdout=logs[name],
+                    stderr=subprocess.STDOUT, start_new_session=True)
         sim = procs[loop_name]
         announced = False
         while sim.poll() is None:
