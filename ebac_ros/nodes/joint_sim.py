@@ -209,6 +209,11 @@ class JointSim(TableParameters, Node):
         self._stalled_since_s: Optional[float] = None
         # Why the run was stopped early (a state beyond the physical bound), '' while it runs.
         self._diverged = ''
+        # Publishers on the commands topic (the controller alone, unless someone intrudes) and
+        # how often a second one appeared.
+        self._command_publishers = 0
+        self._command_intruders = ''
+        self._intrusions = 0
         self._max_link_rad = 2.0 * math.pi * float(values['max_link_turns'])
         # The per-sample loops test a flag, not Context.ok(), which takes a lock each time.
         self._running = True
@@ -282,7 +287,31 @@ class JointSim(TableParameters, Node):
         response.message = 'reset to the initial state at t = 0 (from the next sample)'
         return response
 
+    def _check_command_publishers(self) -> None:
+        """
+        Count the publishers on the commands topic; more than one is an intruder.
+
+        Every command acts on the joint, whoever sent it (lockstep takes the n-th command
+        as the answer to the n-th sample), so a second publisher makes the loop another one.
+        """
+        infos = self.get_publishers_info_by_topic(topics.COMMANDS)
+        count = len(infos)
+        if count > 1:
+            if self._command_publishers <= 1:
+                self._intrusions += 1
+            names = ', '.join(sorted(
+                f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos))
+            self._command_intruders = (
+                f'{count} publishers on {topics.COMMANDS} ({names}): commands of more than one '
+                'node act on the joint')
+            if self._command_publishers != count:
+                self.get_logger().error(self._command_intruders)
+        else:
+            self._command_intruders = ''
+        self._command_publishers = count
+
     def _on_diagnostics_timer(self) -> None:
+        self._check_command_publishers()
         counts = (self._missed, self._rejected, self._stale, self._overruns, self._unsolicited)
         problem = counts != self._reported
         age_s = self._command_age_s()
@@ -295,6 +324,9 @@ class JointSim(TableParameters, Node):
         self._reported = counts
         if self._diverged:
             self._publish_diagnostic(DiagnosticStatus.ERROR, self._diverged)
+            return
+        if self._command_intruders:
+            self._publish_diagnostic(DiagnosticStatus.ERROR, self._command_intruders)
             return
         if self._stalled_since_s is not None:
             self._publish_diagnostic(DiagnosticStatus.ERROR, self._stall_message())
@@ -335,6 +367,8 @@ class JointSim(TableParameters, Node):
             KeyValue(key='applied_delay_max_samples',
                      value=f'{self._applied_delay.max_ms() * 1e6 / self._dt_ns:.0f}'),
             KeyValue(key='stop_reason', value=self._diverged),
+            KeyValue(key='command_publishers', value=str(self._command_publishers)),
+            KeyValue(key='command_intrusions', value=str(self._intrusions)),
         ]
         array = DiagnosticArray(status=[status])
         stamp_ns = (self._sim.step_index * self._dt_ns if self._lockstep
