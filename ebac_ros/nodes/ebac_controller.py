@@ -56,6 +56,11 @@ EVENT_DIAGNOSTICS_MIN_S = 0.2
 CLOCK_MISMATCH_S = 1e5
 #: Cycles whose state ages and periods the stability guard's delay and period come from.
 GUARD_WINDOW = 1000
+#: Joint states read whose stamps tell a flood: when more states arrived (the ones drained
+#: unread too) than twice the model's periods that the last this many span, a state less than
+#: half a period after the last one answered is not answered (a late tick of the joint moves
+#: one stamp; the states of a stall span their periods).
+FLOOD_WINDOW = 10
 #: Parameters whose change the stability guard judges (the gains, the laws, the range).
 GUARDED = frozenset({'law', 'alpha', 'beta', 'k_pf', 'k_vf', 'kp_law', 'kv_law', 'step_initial',
                      'step_final', 'stability_guard', 'guard_error_range', 'guard_delay_s'})
@@ -186,6 +191,12 @@ class EbacController(TableParameters, Node):
 
         self._dropped = 0
         self._too_old = 0
+        # Flood guard: (stamp, states received so far) of the last FLOOD_WINDOW states read,
+        # the stamp of the last one answered, and the states not answered (came too fast).
+        self._flood_window: Deque[Tuple[int, int]] = collections.deque(maxlen=FLOOD_WINDOW)
+        self._last_answered_ns: Optional[int] = None
+        self._flooded = 0
+        self._half_period_ns = 0       # 0 = no period known (no model record): no guard
         self._ages_ok = True
         self._last_cycle_ns = 0
         self._last_stamp_ns = 0
@@ -200,6 +211,7 @@ class EbacController(TableParameters, Node):
         self._fallbacks = 0
         self._stale_commands = 0
         self._reported = (0, 0, 0, 0)
+        self._flooded_reported = 0
         self._last_problem = ''
         self._last_event_diag_s = -math.inf
 
@@ -335,6 +347,8 @@ class EbacController(TableParameters, Node):
         self._model_record = record.parameters
         period_s = record.parameters.get('period_s')
         self._model_period_s = float(period_s) if isinstance(period_s, (int, float)) else None
+        self._half_period_ns = (int(self._model_period_s * 0.5e9) if self._model_period_s
+                                else 0)
         # The gains in effect are judged too: the guard cannot refuse them, but it can say so.
         # Once per model, on the executor thread (before the run: joint_sim publishes its model
         # when it starts), not by the worker (its start).
@@ -405,6 +419,8 @@ class EbacController(TableParameters, Node):
                                    f'malformed joint state, command 0.0: {err}')
             return None
         stamp_ns = sample[0]
+        if self._half_period_ns and self._flooded_out(stamp_ns):
+            return None
         if self._sim_time:
             # Simulated time: the period kept is the samples' own (a lockstep joint waits for
             # its command, so a wall-clock pause is no delay of the loop).
@@ -434,6 +450,26 @@ class EbacController(TableParameters, Node):
             self._config_pub.publish_body(
                 config.record_body or self._config_pub.body(_record(config.values)), stamp_ns)
         return (*sample, (age_s, start_ns, period_s))
+
+    def _flooded_out(self, stamp_ns: int) -> bool:
+        """
+        Return True for a joint state of a flood that is not answered (counted as dropped).
+
+        Joint states at many times the model's rate (a second publisher, a misconfigured
+        joint) would make the controller command at their rate: within a flood it answers
+        one per half period of the samples' stamps at most and counts the others.
+        """
+        window = self._flood_window
+        window.append((stamp_ns, self._received))
+        last = self._last_answered_ns
+        half_ns = self._half_period_ns
+        if (last is not None and 0 <= stamp_ns - last < half_ns and len(window) == FLOOD_WINDOW
+                and (window[-1][1] - window[0][1]) * half_ns > window[-1][0] - window[0][0]):
+            self._flooded += 1
+            self._dropped += 1
+            return True
+        self._last_answered_ns = stamp_ns
+        return False
 
     def _reference_of(self, config: ControllerConfig, stamp_ns: int, x3: float) -> float:
         if not config.use_profile:
@@ -569,8 +605,16 @@ class EbacController(TableParameters, Node):
         counts = (self._malformed, self._fallbacks, self._stale_commands, self._too_old)
         window, self._window = self._window, []
         self._timing = timing_summary(window)
+        flooded = self._flooded - self._flooded_reported
+        self._flooded_reported = self._flooded
         if self._stale:
             level = DiagnosticStatus.ERROR
+        elif flooded:
+            level = DiagnosticStatus.WARN
+            self._last_problem = (
+                f'joint states faster than twice the rate of period_s '
+                f'{self._model_period_s:g} s: {flooded} not answered since the last report '
+                f'(flooded_states {self._flooded}); commands kept at one per half period')
         elif counts != self._reported:
             level = DiagnosticStatus.WARN
         elif self._timing.get('state_age_p99_ms', 0.0) > 500.0 * float(
@@ -607,6 +651,8 @@ class EbacController(TableParameters, Node):
             KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
             KeyValue(key='dropped_states', value=str(self._dropped)),
             KeyValue(key='too_old_states', value=str(self._too_old)),
+            KeyValue(key='flooded_states', value=str(self._flooded)),
+            KeyValue(key='received_states', value=str(self._received)),
             KeyValue(key='state_ages', value='judged' if self._ages_ok else
                      'not judged: the stamps are not on the clock of this node'),
             *(KeyValue(key=key, value=f'{value:.4g}') for key, value in self._timing.items()),
