@@ -19,16 +19,16 @@ import pytest
 pytestmark = pytest.mark.core
 
 
-def observe_all(numbers):
+def observe_all(numbers, writers=1):
     gaps = SequenceGaps()
-    found = [gaps.observe(n) for n in numbers]
+    found = [gaps.observe(n, writers) for n in numbers]
     return gaps, found
 
 
 def test_one_writer_gaps_are_counted_where_they_are():
     gaps, found = observe_all([1, 2, 5, 6, 10])
     assert found == [0, 0, 2, 0, 3]
-    assert (gaps.received, gaps.missed, gaps.streams) == (5, 5, 1)
+    assert (gaps.received, gaps.missed, gaps.unchecked) == (5, 5, 0)
 
 
 def test_a_late_reader_counts_from_its_first_sample():
@@ -37,25 +37,28 @@ def test_a_late_reader_counts_from_its_first_sample():
     assert gaps.missed == 1
 
 
-def test_two_writers_are_told_apart_by_their_numbering():
-    # writer A from 100 on, writer B joins at 1; interleaved, each with its own gaps
-    a = [100, 101, 103, 104, 108]          # missed 1 + 3
-    b = [1, 2, 3, 6, 7]                    # missed 2
-    interleaved = [x for pair in zip(a, b) for x in pair]
-    gaps, _ = observe_all(interleaved)
-    assert (gaps.received, gaps.missed, gaps.streams) == (10, 6, 2)
+def test_a_restarted_writer_starts_again_and_no_number_is_no_gap():
+    gaps, found = observe_all([1, 2, 3, 1, 2, None, 5, 7])
+    # the restarted writer's 1 continues nothing; None (no number from the rmw) is taken
+    # unchecked and the count starts again at 5
+    assert found == [0, 0, 0, 0, 0, 0, 0, 1]
+    assert (gaps.received, gaps.missed, gaps.unchecked) == (8, 1, 1)
 
 
-def test_a_restarted_writer_starts_a_stream_and_no_number_is_no_gap():
-    gaps, _ = observe_all([1, 2, 3, 1, 2, None, 4])
-    # the restarted writer's 1, 2 continue nothing; None (no number from the rmw) is taken;
-    # 4 continues the first writer's 3
-    assert (gaps.received, gaps.missed, gaps.streams) == (7, 0, 2)
+def test_samples_of_several_writers_are_unchecked_not_invented_gaps():
+    # two writers joined at different times: 3 and 50 interleaved are no gap of 46
+    gaps = SequenceGaps()
+    found = [gaps.observe(n, 2) for n in (3, 50, 4, 51)]
+    assert found == [0, 0, 0, 0]
+    assert (gaps.received, gaps.missed, gaps.unchecked) == (4, 0, 4)
+    # one writer left: counting starts again from its next number
+    assert [gaps.observe(n, 1) for n in (52, 55)] == [0, 2]
+    assert gaps.missed == 2
 
 
 def test_the_record_round_trips_and_names_every_nonzero_count():
     record = LossRecord(node='/mcap_recorder', sequence=4, final=True, topics={
-        '/joint_states': TopicLosses(received=1761, missed=239, dds_lost=239),
+        '/joint_states': TopicLosses(received=1761, missed=239, dds_lost=239, unchecked=3),
         '/clock': TopicLosses(received=2000, missed=0, dds_lost=0)})
     assert parse_losses(losses_text(record)) == record
     assert loss_problems(record) == [
@@ -105,3 +108,14 @@ def test_the_analysis_lists_no_loss_when_every_count_is_zero(tmp_path):
     analysis = analyze_bag(_bag_with_losses(tmp_path / 'clean.mcap', [clean]))
     assert not [p for p in analysis.problems if 'missed' in p or 'DDS reports' in p]
     assert analysis.losses['/mcap_recorder'] == clean
+
+
+def test_the_summary_adds_up_the_messages_each_node_missed(tmp_path):
+    many = LossRecord('/mcap_recorder', 0, True, {
+        topic: TopicLosses(100, n, 0) for topic, n in (
+            (topics.JOINT_STATES, 646), (topics.CONTROLLER_STATE, 642), (topics.COMMANDS, 646),
+            (topics.MARKERS, 5))})
+    analysis = analyze_bag(_bag_with_losses(tmp_path / 'many.mcap', [many]))
+    assert len([p for p in analysis.problems if 'missed' in p]) == 4
+    assert ('/mcap_recorder missed (sequence numbers): 4 times, 1939 messages (all in '
+            'report.json)') in analysis.problem_summary

@@ -300,6 +300,7 @@ class DpmMonitor(TableParameters, Node):
         if self._readers_missing():
             return
         sub = self._controller_state_sub
+        writers = sub.get_publisher_count()     # the numbers count with one publisher only
         with sub.handle:
             for _ in range(BATCH_LIMIT):
                 if not self._running:
@@ -312,7 +313,7 @@ class DpmMonitor(TableParameters, Node):
                 age_s = conv.state_age_s(data)
                 if age_s == age_s:
                     self._ages.append(age_s)
-                if self._input_gaps.observe(info.get('publication_sequence_number')):
+                if self._input_gaps.observe(info.get('publication_sequence_number'), writers):
                     self._warn_lost()
                 self._on_controller_state_raw(data)
 
@@ -454,7 +455,8 @@ class DpmMonitor(TableParameters, Node):
             if status is not None:
                 self._dds_lost = int(status.total_count)
         gaps = self._input_gaps
-        return TopicLosses(received=gaps.received, missed=gaps.missed, dds_lost=self._dds_lost)
+        return TopicLosses(received=gaps.received, missed=gaps.missed, dds_lost=self._dds_lost,
+                           unchecked=gaps.unchecked)
 
     def _publish_losses(self, final: bool) -> None:
         """Publish a ``~/losses`` record when the counts changed (always when ``final``)."""

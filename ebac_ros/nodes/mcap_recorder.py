@@ -245,13 +245,19 @@ class McapRecorder(Node):
         """
         taken_total = 0
         pending = True
+        # Matched publishers per topic, once per drain: the numbers count with one only.
+        writers: Dict[str, int] = {}
         while pending and taken_total < limit:
             pending = False
             for name, subscription in self._subscriptions_by_topic.items():
                 with subscription.handle:
                     taken = subscription.handle.take_message(subscription.msg_type, True)
                 if taken is not None:
-                    self._gaps[name].observe(taken[1].get('publication_sequence_number'))
+                    count = writers.get(name)
+                    if count is None:
+                        count = writers[name] = subscription.get_publisher_count()
+                    self._gaps[name].observe(taken[1].get('publication_sequence_number'),
+                                             count)
                     self._write(writer, name, taken[0], taken[1])
                     taken_total += 1
                     pending = True
@@ -286,7 +292,8 @@ class McapRecorder(Node):
         """Return the loss counts of each recorded topic so far."""
         self._poll_lost_events()
         return {topic: TopicLosses(received=gaps.received, missed=gaps.missed,
-                                   dds_lost=self._dds_lost.get(topic, 0))
+                                   dds_lost=self._dds_lost.get(topic, 0),
+                                   unchecked=gaps.unchecked)
                 for topic, gaps in self._gaps.items()}
 
     def _record_losses(self, writer: BagWriter, final: bool) -> Dict[str, TopicLosses]:

@@ -4,21 +4,18 @@ Loss counts of a reader, ``/<node>/losses``: what its publishers sent that it di
 A DDS writer numbers its samples 1, 2, 3, ... (rclpy's ``publication_sequence_number``): a
 reader that takes sample n + k after sample n of a writer missed k - 1, wherever they were lost
 (the writer's keep_last history, the transport, the reader's own queue; DDS's sample-lost
-count, kept beside, misses the last kind). rclpy 7.1 gives no writer GID, so several publishers
-on one topic are told apart by their numbering (:class:`SequenceGaps`): exact for one
-publisher, and for several while their numbers do not cross. Nothing numbers what a writer
-sent before the first sample taken from it or after the last. The record is a
+count, kept beside, misses the last kind). rclpy 7.1 gives no writer GID, so the numbers count
+only while a topic has one publisher (every data topic of the package); samples taken while it
+has several are ``unchecked``. Nothing numbers what a writer sent before the first sample
+taken from it or after the last. The record is a
 ``std_msgs/String`` holding YAML like ``~/config``: ``node``, ``sequence``, ``final`` (written
-when the reader closes) and per topic ``received``, ``missed``, ``dds_lost``. See docs/bag.md.
+when the reader closes), per topic ``received``, ``missed``, ``dds_lost``, ``unchecked``.
 """
 
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import yaml
-
-#: Streams kept per topic; the least recently continued one is forgotten beyond this.
-MAX_STREAMS = 64
 
 
 def losses_topic(node_name: str) -> str:
@@ -27,45 +24,43 @@ def losses_topic(node_name: str) -> str:
 
 
 class SequenceGaps:
-    """Count the samples missed on one topic from the writers' sequence numbers."""
+    """
+    Count the samples missed on one topic from its writer's sequence numbers.
 
-    __slots__ = ('_streams', 'received', 'missed')
+    Only while the topic has one writer: rclpy 7.1 gives no writer GID, and the numbers of
+    several writers (each from 1, joined at different times) cannot be told apart without
+    inventing gaps; those samples are counted as ``unchecked`` instead (DDS's own sample-lost
+    count still covers them).
+    """
+
+    __slots__ = ('_last', 'received', 'missed', 'unchecked')
 
     def __init__(self) -> None:
-        # The last sequence number of each stream (one per writer), most recent last.
-        self._streams: List[int] = []
+        self._last = 0          # the last number taken from the one writer; 0 = none yet
         self.received = 0
         self.missed = 0
+        self.unchecked = 0
 
-    def observe(self, sequence: Any) -> int:
+    def observe(self, sequence: Any, writers: int = 1) -> int:
         """
         Take one sample's sequence number; return how many samples before it were missed.
 
-        A sample without a number (``None``: an rmw that does not give it) is counted as
-        received and can reveal no gap.
+        ``writers`` is the number of publishers matched now. A sample without a number
+        (``None``: an rmw that does not give it) or taken while several publishers are matched
+        reveals no gap, and the next one starts the count again; so does a number at or below
+        the last (a restarted writer numbers from 1 again).
         """
         self.received += 1
-        if not isinstance(sequence, int) or sequence <= 0:
+        if writers != 1 or not isinstance(sequence, int) or sequence <= 0:
+            self.unchecked += 1
+            self._last = 0
             return 0
-        streams = self._streams
-        best = -1
-        for index, last in enumerate(streams):
-            if last < sequence and (best < 0 or last > streams[best]):
-                best = index
-        gap = 0
-        if best >= 0:
-            gap = sequence - streams[best] - 1
-            del streams[best]
-        elif len(streams) >= MAX_STREAMS:
-            del streams[0]
-        streams.append(sequence)
+        last, self._last = self._last, sequence
+        if last <= 0 or sequence <= last:
+            return 0
+        gap = sequence - last - 1
         self.missed += gap
         return gap
-
-    @property
-    def streams(self) -> int:
-        """Return the number of writers seen (streams kept)."""
-        return len(self._streams)
 
 
 @dataclass(frozen=True)
@@ -75,6 +70,8 @@ class TopicLosses:
     received: int
     missed: int
     dds_lost: int = 0
+    #: Samples taken while several publishers were matched (no gap can be told from them).
+    unchecked: int = 0
 
     @property
     def lossy(self) -> bool:
@@ -96,7 +93,8 @@ def losses_text(record: LossRecord) -> str:
     """Return the YAML text of a record (the ``data`` of its ``std_msgs/String``)."""
     return yaml.safe_dump({
         'node': record.node, 'sequence': record.sequence, 'final': record.final,
-        'topics': {topic: {'received': c.received, 'missed': c.missed, 'dds_lost': c.dds_lost}
+        'topics': {topic: {'received': c.received, 'missed': c.missed, 'dds_lost': c.dds_lost,
+                           'unchecked': c.unchecked}
                    for topic, c in record.topics.items()}}, sort_keys=True)
 
 
@@ -113,11 +111,26 @@ def parse_losses(text: str) -> LossRecord:
         for topic, counts in doc['topics'].items():
             topics[str(topic)] = TopicLosses(
                 received=int(counts['received']), missed=int(counts['missed']),
-                dds_lost=int(counts.get('dds_lost', 0)))
+                dds_lost=int(counts.get('dds_lost', 0)),
+                unchecked=int(counts.get('unchecked', 0)))
         return LossRecord(node=str(doc['node']), sequence=int(doc['sequence']),
                           final=bool(doc.get('final', False)), topics=topics)
     except (KeyError, TypeError, AttributeError, ValueError) as err:
         raise ValueError(f'not a loss record ({err})') from err
+
+
+#: The kinds of :func:`loss_counts`, in their order per topic.
+LOSS_KINDS = ('missed (sequence numbers)', 'lost (DDS count)')
+
+
+def loss_counts(record: Optional[LossRecord]) -> List[Tuple[str, int]]:
+    """Return ``(kind, count)`` of each line of :func:`loss_problems`, in the same order."""
+    if record is None:
+        return []
+    counts = []
+    for _topic, c in sorted(record.topics.items()):
+        counts += [(kind, n) for kind, n in zip(LOSS_KINDS, (c.missed, c.dds_lost)) if n]
+    return counts
 
 
 def loss_problems(record: Optional[LossRecord]) -> List[str]:

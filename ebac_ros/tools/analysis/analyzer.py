@@ -35,7 +35,8 @@ from ebac_ros.tools.analysis.traces import DecimatedTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
 from ebac_ros.wire import cdr, topics
-from ebac_ros.wire.losses import loss_problems, LossRecord, parse_losses
+from ebac_ros.wire.losses import loss_counts, LOSS_KINDS, loss_problems, LossRecord, \
+    parse_losses
 import numpy as np
 
 TOPICS = {
@@ -239,7 +240,8 @@ def summarize(problems: List[Problem], worst: int = 3) -> List[str]:
             where.append(f'run {p.run} {span} s')
         label = {'gap loop': 'gaps in the controller states, ' + GAP_LOOP,
                  'gap recorder': 'gaps in the controller states, ' + GAP_RECORDER}.get(kind, kind)
-        counted = f', {total} samples' if kind.startswith('gap') else ''
+        counted = (f', {total} samples' if kind.startswith('gap') else
+                   f', {total} messages' if kind.endswith(LOSS_KINDS) else '')
         lines.append(f'{label}: {len(group)} times{counted}'
                      + (f'; longest: {", ".join(where)}' if where else '')
                      + ' (all in report.json)')
@@ -843,8 +845,10 @@ class BagAnalyzer:
                     f'{reason}', kind='metrics absent', run=seg.run,
                     start_s=start if math.isfinite(start) else None)
         for node in sorted(out.losses):
-            for line in loss_problems(out.losses[node]):
-                add(line, kind=f'losses {node}')
+            record = out.losses[node]
+            # one problem per nonzero count; the summary adds up each node's per kind
+            for line, (kind, count) in zip(loss_problems(record), loss_counts(record)):
+                add(line, kind=f'{node} {kind}', count=count)
         pc = out.pole_check
         if pc['mismatches']:
             add(f'{pc["mismatches"]} monitor pole message(s) differ from the '
