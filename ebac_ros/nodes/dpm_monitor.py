@@ -5,13 +5,13 @@ It freezes psi(x3) and the gains K_p(e), K_v(e) of a sample and calls ``analyze_
 continuous loop) and ``analyze_sampled`` (the sampled loop that runs, at the command delay
 measured from the records' ``state_age_s``, with its delay margin); it publishes ``~/poles``,
 ``~/dominant``, ``~/sampled_poles`` (README topic table) with the sample stamp, ``~/markers``,
-``~/config`` and ``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
+``~/config``, ``~/losses`` (:mod:`ebac_ros.wire.losses`: the input records it never got) and
+``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
 ``/ebac_controller/state``, taken in bounded batches every ``input_period_s`` from a hidden
-node's subscription that no executor spins; records lost to a full queue are counted. Reports
-are decimated by sample stamp (``period_s``). The model is the ``model_node``'s latched
-``~/config`` record, or the own ``plant.*``/``drive.*`` parameters after
-``MODEL_FETCH_TIMEOUT_S``; records wait for the model and ``wait_for_readers``; ``end_with_run``.
-The step delay margin, of the controller's ``~/config``, is searched in a worker process.
+node's subscription that no executor spins. Reports are decimated by ``period_s``. The model
+is the ``model_node``'s ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters
+after ``MODEL_FETCH_TIMEOUT_S``; records wait for the model and ``wait_for_readers``;
+``end_with_run``. The step delay margin is searched in a worker process.
 """
 
 
@@ -34,16 +34,19 @@ from ebac_ros.nodes import conversions as conv
 from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
 from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
-from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
-                                MONITOR_INPUT_QOS)
+from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, LOSSES_QOS,
+                                MARKERS_QOS, MONITOR_INPUT_QOS)
 from ebac_ros.nodes.step_margin_worker import StepMarginWorker
 from ebac_ros.preset import (build_controller, build_model, build_profile, model_from_record,
                              PARAMETERS)
 from ebac_ros.wire import topics
 from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
+from ebac_ros.wire.losses import losses_text, LossRecord, SequenceGaps, TopicLosses
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
@@ -165,8 +168,12 @@ class DpmMonitor(TableParameters, Node):
             use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
         self._input_topic = f'{self._controller_node}/state'
         self._controller_state_sub: Any = None
-        self._last_sequence: Optional[int] = None
-        self._lost = 0
+        self._input_gaps = SequenceGaps()
+        self._lost_event: Any = None
+        self._dds_lost = 0
+        self._losses_pub = self.create_publisher(String, '~/losses', LOSSES_QOS)
+        self._losses_sequence = 0
+        self._losses_published: Optional[TopicLosses] = None
         self._last_input_s: Optional[float] = None   # monotonic time of the last record taken
         self._ages: Deque[float] = collections.deque(maxlen=DELAY_WINDOW)
         self._stamp_steps: Deque[int] = collections.deque(maxlen=101)
@@ -228,9 +235,14 @@ class DpmMonitor(TableParameters, Node):
         self._config_pub.publish(self._values, self._last_published_ns)
 
     def destroy_node(self) -> None:
-        """Destroy the hidden input node with this one; end the step-margin thread."""
+        """Publish the final loss counts; end the step-margin search; destroy the input node."""
         self._step_margin.stop()
         self._core_worker.close()
+        if self.context.ok():
+            self._publish_losses(final=True)
+        if self._lost_event is not None:
+            self._lost_event.destroy_when_not_in_use()
+            self._lost_event = None
         self._input_node.destroy_node()
         super().destroy_node()
 
@@ -315,8 +327,15 @@ class DpmMonitor(TableParameters, Node):
         if self._input_node.count_publishers(self._input_topic) == 0:
             return False
         # Never called: the input node is not spun; _on_input_timer takes the queue.
-        self._controller_state_sub = self._input_node.create_subscription(
+        sub = self._input_node.create_subscription(
             JointState, self._input_topic, _not_spun, MONITOR_INPUT_QOS, raw=True)
+        self._controller_state_sub = sub
+        try:
+            with sub.handle:
+                self._lost_event = _rclpy.EventHandle(
+                    sub.handle, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+        except UnsupportedEventTypeError:
+            pass                                # an rmw without it: sequence numbers only
         return True
 
     def _readers_missing(self) -> bool:
@@ -353,6 +372,7 @@ class DpmMonitor(TableParameters, Node):
         if self._readers_missing():
             return
         sub = self._controller_state_sub
+        writers = sub.get_publisher_count()     # the numbers count with one publisher only
         with sub.handle:
             for _ in range(BATCH_LIMIT):
                 if not self._running:
@@ -367,13 +387,8 @@ class DpmMonitor(TableParameters, Node):
                 age_s = conv.state_age_s(data)
                 if age_s == age_s:
                     self._ages.append(age_s)
-                sequence = info.get('publication_sequence_number')
-                if isinstance(sequence, int):
-                    last = self._last_sequence
-                    if last is not None and sequence > last + 1:
-                        self._lost += sequence - last - 1
-                        self._warn_lost()
-                    self._last_sequence = sequence
+                if self._input_gaps.observe(info.get('publication_sequence_number'), writers):
+                    self._warn_lost()
                 self._on_controller_state_raw(data)
             else:
                 return                         # a full batch: more may be queued
@@ -405,14 +420,16 @@ class DpmMonitor(TableParameters, Node):
         self.ended = True
         self._publish_diagnostic(ended=True)
         self.get_logger().info(f'the loop has ended: {self._taken} records taken, '
-                               f'{self._published} reports published, {self._lost} lost')
+                               f'{self._published} reports published, '
+                               f'{self._input_gaps.missed} lost')
         flush_publishers(self, [self._poles_pub, self._dominant_pub, self._sampled_pub,
                                 self._diagnostics_pub], END_FLUSH_TIMEOUT_S)
         self._running = False
         rclpy.try_shutdown(context=self.context)
 
     def _warn_lost(self) -> None:
-        self._last_problem = f'{self._lost} controller records lost (input queue overflowed)'
+        self._last_problem = (f'{self._input_gaps.missed} controller records lost (input '
+                              'queue overflowed)')
         now_s = time.monotonic()
         if now_s - self._last_lost_warn_s >= LOST_WARN_PERIOD_S:
             self._last_lost_warn_s = now_s
@@ -541,7 +558,32 @@ class DpmMonitor(TableParameters, Node):
         self.get_logger().warning(message, throttle_duration_sec=1.0)
 
     def _on_diagnostics_timer(self) -> None:
+        self._publish_losses(final=False)
         self._publish_diagnostic()
+
+    def losses(self) -> TopicLosses:
+        """Return the loss counts of the controller records so far."""
+        event = self._lost_event
+        if event is not None:
+            with event:
+                status = event.take_event()
+            if status is not None:
+                self._dds_lost = int(status.total_count)
+        gaps = self._input_gaps
+        return TopicLosses(received=gaps.received, missed=gaps.missed, dds_lost=self._dds_lost,
+                           unchecked=gaps.unchecked)
+
+    def _publish_losses(self, final: bool) -> None:
+        """Publish a ``~/losses`` record when the counts changed (always when ``final``)."""
+        counts = self.losses()
+        if not final and counts == self._losses_published:
+            return
+        self._losses_published = counts
+        record = LossRecord(node=self.get_fully_qualified_name(),
+                            sequence=self._losses_sequence, final=final,
+                            topics={self._input_topic: counts})
+        self._losses_sequence += 1
+        self._losses_pub.publish(String(data=losses_text(record)))
 
     def _input_silence_s(self) -> float:
         """Return the wall time since the last controller record was taken (0 before any)."""
@@ -555,7 +597,8 @@ class DpmMonitor(TableParameters, Node):
         silence_s = self._input_silence_s()
         if ended:
             message = (f'the loop has ended: {self._taken} controller records taken, '
-                       f'{self._published} reports published, {self._lost} records lost')
+                       f'{self._published} reports published, '
+                       f'{self._input_gaps.missed} records lost')
         elif silence_s > float(self._values['input_timeout_s']):
             # The last poles describe a loop that is not heard from: say so, not 'stable'.
             level = DiagnosticStatus.STALE
@@ -584,7 +627,8 @@ class DpmMonitor(TableParameters, Node):
         status.values = [
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),
-            KeyValue(key='lost_controller_records', value=str(self._lost)),
+            KeyValue(key='lost_controller_records', value=str(self._input_gaps.missed)),
+            KeyValue(key='dds_lost_controller_records', value=str(self._dds_lost)),
             KeyValue(key='records_taken', value=str(self._taken)),
             KeyValue(key='ended', value='true' if ended else 'false'),
             KeyValue(key='model_source', value=self._model_source or 'pending'),

@@ -7,7 +7,10 @@ one. The model, gains and reference come from the nodes' config topics and the c
 state (x3, x4 included); every number comes from the core: :func:`~ebac_ros.core.step_metrics`
 per segment, :func:`~ebac_ros.core.analyze_poles` for the poles. A number is given only when
 the bag holds the data it needs; otherwise it is NaN (``null`` in JSON) and the reason is
-listed in ``problems``.
+listed in ``problems``. So is every nonzero loss count of a reader, from the last
+``/mcap_recorder/losses`` and ``/dpm_monitor/losses`` record in the bag
+(:mod:`ebac_ros.wire.losses`): messages the recorder's or the monitor's publishers sent that it
+never took.
 """
 
 from dataclasses import dataclass, field, replace
@@ -33,7 +36,9 @@ from ebac_ros.tools.analysis.segments import SegmentData, SegmentTracker
 from ebac_ros.tools.analysis.traces import DecimatedTrace, PlaneTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
-from ebac_ros.wire import topics
+from ebac_ros.wire import cdr, topics
+from ebac_ros.wire.losses import loss_counts, LOSS_KINDS, loss_problems, LossRecord, \
+    parse_losses
 import numpy as np
 
 TOPICS = {
@@ -42,11 +47,14 @@ TOPICS = {
     'poles': topics.POLES,
     'dominant': topics.DOMINANT,
 }
+#: The readers' loss counts (wire/losses.py).
+LOSS_TOPICS = (topics.RECORDER_LOSSES, topics.MONITOR_LOSSES)
 
 
 def read_topics(model_node: str = MODEL_NODE) -> Tuple[str, ...]:
     """Return the topics read from a bag whose model comes from ``model_node``."""
-    return tuple(TOPICS.values()) + tuple(config_topics(model_node)) + (topics.DIAGNOSTICS,)
+    return (tuple(TOPICS.values()) + tuple(config_topics(model_node))
+            + (topics.DIAGNOSTICS,) + LOSS_TOPICS)
 
 
 #: The topics read from a bag whose model comes from joint_sim.
@@ -250,7 +258,8 @@ def summarize(problems: List[Problem], worst: int = 3) -> List[str]:
             where.append(f'run {p.run} {span} s')
         label = {'gap loop': 'gaps in the controller states, ' + GAP_LOOP,
                  'gap recorder': 'gaps in the controller states, ' + GAP_RECORDER}.get(kind, kind)
-        counted = f', {total} samples' if kind.startswith('gap') else ''
+        counted = (f', {total} samples' if kind.startswith('gap') else
+                   f', {total} messages' if kind.endswith(LOSS_KINDS) else '')
         lines.append(f'{label}: {len(group)} times{counted}'
                      + (f'; longest: {", ".join(where)}' if where else '')
                      + ' (all in report.json)')
@@ -284,6 +293,8 @@ class BagAnalysis:
     traces: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict)
     problems: List[str] = field(default_factory=list)
     problem_records: List[Problem] = field(default_factory=list)
+    #: The last loss record of each reader node in the bag (its totals).
+    losses: Dict[str, LossRecord] = field(default_factory=dict)
     elapsed_s: float = 0.0
     messages_read: int = 0
     model_zeros: List[complex] = field(default_factory=list)
@@ -457,6 +468,8 @@ class BagAnalyzer:
                 configs.append(message)
                 if self.config_topics[topic] == self.config.model_node:
                     self._reset_marker(message)
+            elif topic in LOSS_TOPICS:
+                self._on_losses(topic, message[2])
             else:
                 data.append(message)
         # the runs of this chunk first: a configuration belongs to the run it was recorded in
@@ -540,6 +553,17 @@ class BagAnalyzer:
                 present = int(((tail > a) & (tail < b)).sum())
             self._gap_kinds.append(('recorder' if present else 'loop', missing))
         self._gaps_classified = len(gaps)
+
+    def _on_losses(self, topic: str, raw: bytes) -> None:
+        """Keep each reader's newest loss record (the counts are totals)."""
+        try:
+            record = parse_losses(cdr.unpack_string(raw))
+        except (ValueError, EbacError):
+            self._undecodable(topic, 1)
+            return
+        last = self.out.losses.get(record.node)
+        if last is None or record.sequence >= last.sequence:
+            self.out.losses[record.node] = record
 
     def _undecodable(self, topic: str, n: int) -> None:
         if n:
@@ -875,6 +899,11 @@ class BagAnalyzer:
                     f'{reason}', kind='metrics absent', run=seg.run,
                     start_s=start if math.isfinite(start) else None)
         self._coverage()
+        for node in sorted(out.losses):
+            record = out.losses[node]
+            # one problem per nonzero count; the summary adds up each node's per kind
+            for line, (kind, count) in zip(loss_problems(record), loss_counts(record)):
+                add(line, kind=f'{node} {kind}', count=count)
         pc = out.pole_check
         if pc['mismatches']:
             add(f'{pc["mismatches"]} monitor pole message(s) differ from the '
