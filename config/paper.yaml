@@ -3,8 +3,9 @@
 # G_c = 10 Nz F12 / F12s in the drive behind a (tau_c s + 1)^2 filter, E-BAC gains of
 # Section 4.2. These equal the nodes' embedded defaults; the file states them explicitly.
 # The monitor's model block repeats the joint's (no YAML anchors: rcl's parser has none).
+# Keys /**/<node>: each block applies to its node in any namespace (-r __ns:=/arm1).
 # Load with: ros2 run ebac_ros <node> --ros-args --params-file config/paper.yaml
-joint_sim:
+/**/joint_sim:
   ros__parameters:
     period_s: 0.001
     clock_mode: lockstep
@@ -30,7 +31,7 @@ joint_sim:
       poles_im: [1.177007, -1.177007]
       gain: 10.0
       filter_tau_s: 1.0e-5
-ebac_controller:
+/**/ebac_controller:
   ros__parameters:
     law: ebac
     alpha: 2.0
@@ -43,7 +44,7 @@ ebac_controller:
     step_time_s: 0.0
     step_initial: 0.0
     step_final: 1.0
-dpm_monitor:
+/**/dpm_monitor:
   ros__parameters:
     period_s: 0.01
     pole_model: realizable
@@ -67,7 +68,7 @@ dpm_monitor:
       poles_im: [1.177007, -1.177007]
       gain: 10.0
       filter_tau_s: 1.0e-5
-mcap_recorder:
+/**/mcap_recorder:
   ros__parameters:
     output_dir: bags
     prefix: ebac_paper

@@ -21,7 +21,8 @@
 # rise 0.14 s, 2 % settling 0.48 s, overshoot 0, |v| <= 0.8 N m. The best fixed pair found on the
 # same loop settles in 0.50 s. The link-only feedback of the E-BAC (x3, x4) is non-collocated: on
 # this joint fixed gains are stable only for K_p below about 1.3, so the gains here are small.
-joint_sim:
+# Keys /**/<node>: each block applies to its node in any namespace (-r __ns:=/arm1).
+/**/joint_sim:
   ros__parameters:
     period_s: 0.001
     clock_mode: lockstep
@@ -39,7 +40,7 @@ joint_sim:
       g_m_s2: 9.81
     drive:
       enabled: false
-ebac_controller:
+/**/ebac_controller:
   ros__parameters:
     law: ebac
     alpha: 2.15
@@ -53,7 +54,7 @@ ebac_controller:
     step_time_s: 0.0
     step_initial: 0.0
     step_final: 0.8
-dpm_monitor:
+/**/dpm_monitor:
   ros__parameters:
     period_s: 0.01
     pole_model: realizable
@@ -69,7 +70,7 @@ dpm_monitor:
       g_m_s2: 9.81
     drive:
       enabled: false
-mcap_recorder:
+/**/mcap_recorder:
   ros__parameters:
     output_dir: bags
     prefix: ebac_physical

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence
+import re
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, StepProfile
 from ebac_ros.core.errors import EbacValueError
@@ -230,23 +231,264 @@ def preset_file(name_or_path: str) -> Path:
     return candidate
 
 
-def load_preset(name_or_path: str) -> Dict[str, Dict[str, Any]]:
-    """Return {node: {param: value}} of a preset: embedded defaults overridden by its file."""
-    with open(preset_file(name_or_path), encoding='utf-8') as stream:
-        doc = yaml.safe_load(stream) or {}
-    out = {}
-    for node in PARAMETERS:
-        params = defaults(node)
-        block = (doc.get(node) or doc.get(f'/{node}') or {}).get('ros__parameters', {})
-        params.update(_flatten(block))
-        unknown = set(params) - set(PARAMETERS[node]) - {'use_sim_time'}
-        if unknown:
-            raise EbacValueError('preset', f'{node}: unknown parameters {sorted(unknown)}')
-        out[node] = params
-    for node, block in doc.items():
-        if node.lstrip('/') not in PARAMETERS and node.lstrip('/') not in ('mcap_recorder',):
-            raise EbacValueError('preset', f'unknown node {node!r}')
+#: Nodes a params file may have a block for besides the table's (their parameters are
+#: checked by the nodes themselves).
+OTHER_NODES = ('mcap_recorder', 'mujoco_joint')
+#: Parameters every node has (rclpy's own).
+COMMON_PARAMETERS = ('use_sim_time',)
+
+
+class _RclLoader(yaml.SafeLoader):
+    """YAML as rcl's params parser reads it: ``1e-3`` is a double (YAML 1.1 says string)."""
+
+
+_RclLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+$'), list('-+0123456789.'))
+
+
+def read_params_file(path: Any) -> Dict[str, Any]:
+    """Return the top-level mapping of a params file (node key -> block), in file order."""
+    with open(path, encoding='utf-8') as stream:
+        try:
+            doc = yaml.load(stream, Loader=_RclLoader) or {}   # noqa: S506 - a SafeLoader
+        except yaml.YAMLError as err:
+            raise EbacValueError('params_file', f'{path}: not YAML: {err}') from err
+    if not isinstance(doc, Mapping):
+        raise EbacValueError('params_file', f'{path}: not a mapping of node names')
+    return dict(doc)
+
+
+def full_name(namespace: str, node: str) -> str:
+    """Return the fully qualified name of ``node`` in ``namespace`` ('' or '/' is the root)."""
+    ns = namespace.strip('/')
+    return f'/{ns}/{node}' if ns else f'/{node}'
+
+
+def key_matches(key: str, fqn: str) -> bool:
+    """
+    Return whether the params-file key ``key`` applies to the node named ``fqn``, as rcl does.
+
+    A key without a leading ``/`` is a name in the root namespace (``joint_sim`` is
+    ``/joint_sim``); ``*`` stands for one name token, ``**`` for any number of them (``/**``
+    every node, ``/**/joint_sim`` joint_sim in any namespace).
+    """
+    pattern = key if key.startswith('/') else f'/{key}'
+    regex = ''
+    i = 0
+    while i < len(pattern):
+        if pattern.startswith('/**', i):
+            regex += '(?:/[^/]+)*'
+            i += 3
+        elif pattern[i] == '*':
+            regex += '[^/]*'
+            i += 1
+        else:
+            regex += re.escape(pattern[i])
+            i += 1
+    return re.fullmatch(regex, fqn) is not None
+
+
+def node_blocks(doc: Mapping[str, Any], node: str, namespace: str = '/',
+                source: str = 'preset') -> List[Tuple[str, Dict[str, Any]]]:
+    """
+    Return ``[(key, flat parameters)]`` of the blocks of ``doc`` that apply to ``node``.
+
+    In file order: where two blocks set a parameter, the later one wins (as rcl applies them).
+    Raises ``EbacValueError`` for a key that names no node of the package.
+    """
+    known = set(PARAMETERS) | set(OTHER_NODES)
+    fqn = full_name(namespace, node)
+    out = []
+    for key, block in doc.items():
+        last = str(key).rstrip('/').rsplit('/', 1)[-1]
+        if '*' not in last and last not in known:
+            raise EbacValueError(source, f'unknown node {key!r} (nodes: '
+                                 f'{", ".join(sorted(known))}, or a wildcard such as /**)')
+        if not isinstance(block, Mapping) or not isinstance(
+                block.get('ros__parameters', {}), Mapping):
+            raise EbacValueError(source, f'{key}: needs a ros__parameters mapping')
+        if key_matches(str(key), fqn):
+            out.append((str(key), _flatten(block.get('ros__parameters') or {})))
     return out
+
+
+def load_preset(name_or_path: str, namespace: str = '/') -> Dict[str, Dict[str, Any]]:
+    """
+    Return {node: {param: value}} of a preset: embedded defaults overridden by its file.
+
+    The file's blocks apply as rcl applies them to the nodes in ``namespace``: bare node
+    names in the root namespace only, wildcard keys (``/**``, ``/**/joint_sim``) anywhere.
+    A parameter no node of the package has is refused; one a wildcard block sets is taken
+    by the nodes that have it.
+    """
+    doc = read_params_file(preset_file(name_or_path))
+    out = {}
+    offered: Dict[str, str] = {}
+    for node in (*PARAMETERS, *OTHER_NODES):
+        blocks = node_blocks(doc, node, namespace)
+        if node in OTHER_NODES:
+            continue
+        params = defaults(node)
+        for key, block in blocks:
+            wildcard = '*' in key
+            for name, value in block.items():
+                if name in PARAMETERS[node]:
+                    params[name] = value
+                elif name in COMMON_PARAMETERS:
+                    pass
+                elif wildcard:
+                    offered.setdefault(name, key)
+                else:
+                    raise EbacValueError('preset', f'{node}: unknown parameters {[name]}')
+        out[node] = params
+    known = {name for table in PARAMETERS.values() for name in table}
+    stray = sorted(name for name in offered if name not in known)
+    if stray:
+        raise EbacValueError('preset', f'{offered[stray[0]]}: unknown parameters {stray}')
+    return out
+
+
+def value_reason(name: str, spec: ParamSpec, value: Any) -> Optional[str]:
+    """
+    Return why a params-file ``value`` is refused for the parameter (``'<name>: <why>'``).
+
+    What the node's declaration then checks (nodes/params.py), without ROS: the type of the
+    default (rclpy types a parameter by it: ``80`` is an integer and a double needs ``80.0``),
+    finiteness, the range, the choices and the entry's own check.
+    """
+    expected = _kind(spec.default)
+    got = _kind(value)
+    if got != expected:
+        reason = f'{name}: wrong type: expected {expected}, got {got} {value!r}'
+        if expected == 'a double' and got == 'an integer':
+            reason += f' (a double needs a decimal point: write {float(value)!r})'
+        elif expected == 'a double array' and got == 'an integer array':
+            reason += ' (write every entry with a decimal point, e.g. 0.0)'
+        elif expected == 'a string':
+            reason += f" (quote it to make it a string: '{value}')"
+        return reason
+    numbers = [value] if got in ('a double', 'an integer') else (
+        list(value) if got in ('a double array', 'an integer array') else [])
+    for number in numbers:
+        if not math.isfinite(number):
+            return f'{name}: must be finite, got {number!r}'
+    if got in ('a double', 'an integer'):
+        if spec.min_value is not None and value < spec.min_value:
+            return f'{name}: {value!r} is below the minimum {spec.min_value!r}'
+        if spec.max_value is not None and value > spec.max_value:
+            return f'{name}: {value!r} is above the maximum {spec.max_value!r}'
+    if spec.choices and value not in spec.choices:
+        return f'{name}: {value!r} is not one of {", ".join(spec.choices)}'
+    why = spec.check(value) if spec.check is not None else None
+    return f'{name}: {why}' if why else None
+
+
+def _kind(value: Any) -> str:
+    """Return the ROS parameter type of a Python value in words (as nodes/params.py says)."""
+    if isinstance(value, bool):
+        return 'a bool (true/false)'
+    if isinstance(value, int):
+        return 'an integer'
+    if isinstance(value, float):
+        return 'a double'
+    if isinstance(value, str):
+        return 'a string'
+    if isinstance(value, (list, tuple)):
+        kinds = {_kind(item) for item in value}
+        if len(kinds) == 1:
+            item = kinds.pop()
+            return {'a bool (true/false)': 'a bool array', 'an integer': 'an integer array',
+                    'a double': 'a double array', 'a string': 'a string array'}.get(
+                        item, 'a mixed list')
+        return 'an empty list' if not kinds else 'a mixed list'
+    return f'a {type(value).__name__}'
+
+
+def check_params_files(paths: Sequence[Any], namespace: str = '/') -> Dict[str, Dict[str, Any]]:
+    """
+    Check params files as the nodes in ``namespace`` will; return the values they start with.
+
+    Every value a file gives a node of the package is checked (:func:`value_reason`), in each
+    file; then the merged values (later files win) must build the core objects, and the
+    controller's starting gains must pass its stability guard on the model it will use
+    (:func:`starting_gains_reason`) unless the files set its ``stability_guard`` to false.
+    Raises ``EbacValueError`` naming the file, the node and the parameter.
+    """
+    merged = {node: defaults(node) for node in PARAMETERS}
+    for path in paths:
+        doc = read_params_file(path)
+        for node in (*PARAMETERS, *OTHER_NODES):
+            try:
+                blocks = node_blocks(doc, node, namespace, source=str(path))
+            except EbacValueError as err:
+                raise EbacValueError('params_file', str(err)) from err
+            if node in OTHER_NODES:
+                continue
+            for key, block in blocks:
+                for name, value in block.items():
+                    spec = PARAMETERS[node].get(name)
+                    if spec is None:
+                        if name in COMMON_PARAMETERS or '*' in key:
+                            continue
+                        raise EbacValueError('params_file', f'{path}: {key}: unknown '
+                                             f'parameter {name!r}')
+                    reason = value_reason(name, spec, value)
+                    if reason is not None:
+                        raise EbacValueError('params_file', f'{path}: {key}: {reason}')
+                    merged[node][name] = value
+        nodes = [full_name(namespace, n) for n in (*PARAMETERS, *OTHER_NODES)]
+        for key in doc:
+            if not any(key_matches(str(key), fqn) for fqn in nodes):
+                raise EbacValueError('params_file', (
+                    f'{path}: {key}: applies to no node under /{namespace.strip("/")}: '
+                    'a bare node name is a node of the root namespace; write /**/<node> (any '
+                    'namespace) or <namespace>/<node>'))
+    try:
+        build_model(merged['joint_sim'])
+        build_model(merged['dpm_monitor'])
+        build_controller(merged['ebac_controller'])
+        build_profile(merged['ebac_controller'])
+    except EbacValueError as err:
+        raise EbacValueError('params_file', f'{", ".join(map(str, paths))}: {err}') from err
+    reason = starting_gains_reason(merged)
+    if reason is not None:
+        raise EbacValueError('params_file', f'{", ".join(map(str, paths))}: {reason}')
+    return merged
+
+
+def starting_gains_reason(values: Mapping[str, Mapping[str, Any]]) -> Optional[str]:
+    """
+    Return why the stability guard would refuse the controller's starting gains, or None.
+
+    The judgement ``ros2 param set`` gets (nodes/ebac_controller.py): the gains at the step's
+    reference over the error range, on the model of the controller's ``model_node`` (joint_sim's
+    or the monitor's parameters), the sampled loop at joint_sim's ``period_s`` with the
+    ``guard_delay_s`` command delay. None also when ``stability_guard`` is false (the
+    documented override) or the model node is neither of those (the guard waits for its record).
+    """
+    from ebac_ros.core.guard import find_unstable_point
+    controller = values['ebac_controller']
+    if not controller['stability_guard']:
+        return None
+    source = str(controller['model_node']).strip('/').rsplit('/', 1)[-1]
+    if source not in ('joint_sim', 'dpm_monitor'):
+        return None
+    period_s = float(values['joint_sim']['period_s']) if source == 'joint_sim' else None
+    delay = 0
+    if period_s is not None:
+        delay = max(0, int(math.floor(float(controller['guard_delay_s']) / period_s + 1e-9)))
+    reference = float(controller['step_final'])
+    error_range = float(controller['guard_error_range']) or abs(
+        reference - float(controller['step_initial']))
+    finding = find_unstable_point(build_model(values[source]), build_controller(controller),
+                                  reference, error_range, period_s=period_s,
+                                  delay_samples=delay)
+    if finding is None:
+        return None
+    return ('ebac_controller: the starting gains are refused by the stability guard on the '
+            f'{source} model: {finding.describe()}; change the gains, or set stability_guard '
+            'to false to start them unjudged')
 
 
 def _flatten(block: Mapping[str, Any], prefix: str = '') -> Dict[str, Any]:

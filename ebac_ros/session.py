@@ -9,12 +9,13 @@ any node starts. No ROS import.
 
 from dataclasses import dataclass
 from pathlib import Path
+import re
 from typing import Any, Dict, Optional, Tuple
 
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import allowed_cpus, format_cpu_list
-from ebac_ros.preset import load_preset, preset_file
-from ebac_ros.wire.topics import DOMINANT, JOINT_STATES, POLES
+from ebac_ros.preset import check_params_files, full_name, preset_file
+from ebac_ros.wire.topics import CLOCK, DOMINANT, JOINT_STATES, POLES, relative
 
 MODES = ('realtime', 'lockstep')
 #: ``composed``: joint_sim and ebac_controller in one process (``ebac_loop``), as ros2_control
@@ -31,6 +32,8 @@ HOSTS = {'ebac_loop': ('joint_sim', 'ebac_controller')}
 #: what comes before its own side has matched the writer (a DDS property: Fast-DDS issues
 #: #2062, #2641), which can take a few hundred ms on a loaded machine.
 START_SETTLE_S = 0.5
+#: A ROS namespace as ``namespace:=`` takes it (``arm1``, ``/arm1``, ``robots/arm1``).
+_NAMESPACE_RE = re.compile(r'^/?([A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*)?/?$')
 _TRUE = ('true', '1', 'yes', 'on')
 _FALSE = ('false', '0', 'no', 'off')
 
@@ -58,6 +61,10 @@ class SessionPlan:
     record: bool
     params_files: Tuple[Path, ...]
     nodes: Tuple[NodePlan, ...]
+    #: The namespace of every node ('/': the root), e.g. '/arm1'.
+    namespace: str = '/'
+    #: Remap rules every process gets (``from:=to``): a lockstep arm's own clock.
+    remaps: Tuple[str, ...] = ()
 
     def node(self, name: str) -> Dict[str, Any]:
         """Return the parameters of ROS node ``name`` (``KeyError`` when there is none)."""
@@ -104,15 +111,16 @@ def start_gate(record: bool, lockstep: bool = False) -> Tuple[int, str]:
     from sample 0.
     """
     extra = 1 if record else 0
-    topics = [f'/ebac_controller/state:{1 + extra}', f'/joint_sim/config:{1 + extra}']
+    # Relative names: joint_sim resolves them in its namespace (and through its remaps).
+    topics = [f'ebac_controller/state:{1 + extra}', f'joint_sim/config:{1 + extra}']
     if record:
         # The configs too: a bag whose config records come after the first samples would have
         # samples that nothing in the bag describes yet.
-        topics += ['/effort_controller/commands:2', '/dpm_monitor/poles:1',
-                   '/dpm_monitor/dominant:1', '/ebac_controller/config:1',
-                   '/dpm_monitor/config:1']
+        topics += ['effort_controller/commands:2', 'dpm_monitor/poles:1',
+                   'dpm_monitor/dominant:1', 'ebac_controller/config:1',
+                   'dpm_monitor/config:1']
     if lockstep:
-        topics.append(f'/clock:{1 + extra}')
+        topics.append(f'{CLOCK}:{1 + extra}')
     return 1 + extra, ','.join(topics)
 
 
@@ -126,13 +134,14 @@ def add_listener(plan: 'SessionPlan', topics: Tuple[str, ...]) -> None:
     """
     sim = plan.node('joint_sim')
     wanted = dict(entry.rsplit(':', 1) for entry in sim['wait_for_topics'].split(',') if entry)
+    topics = tuple(relative(topic) for topic in topics)    # the root's names, or relative ones
     for topic in topics:
-        if topic == JOINT_STATES:
+        if topic == relative(JOINT_STATES):
             sim['wait_for_subscribers'] += 1
         else:
             wanted[topic] = str(int(wanted.get(topic, '0')) + 1)
     sim['wait_for_topics'] = ','.join(f'{t}:{n}' for t, n in wanted.items())
-    if POLES in topics and DOMINANT in topics:
+    if relative(POLES) in topics and relative(DOMINANT) in topics:
         # The monitor's writers must match the listener too (its wait_for_readers).
         monitor = plan.node('dpm_monitor')
         monitor['wait_for_readers'] = int(monitor.get('wait_for_readers', 0)) + 1
@@ -166,7 +175,7 @@ def parse_loop_cpu(text: Any) -> Optional[Tuple[int, str]]:
 def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any = '',
                  record: Any = 'true', output_dir: str = '', params_file: str = '',
                  loop: str = 'composed', config_dir: Optional[Path] = None,
-                 loop_cpu: Any = '') -> SessionPlan:
+                 loop_cpu: Any = '', namespace: str = '') -> SessionPlan:
     """
     Return the plan of a session from the launch arguments, or raise ``EbacValueError``.
 
@@ -174,11 +183,16 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
     given, is loaded after it by every node (its values win). ``output_dir`` overrides the
     preset's recorder folder; ``loop`` is ``composed`` or ``separate``; ``loop_cpu`` pins
     joint_sim's loop thread to that CPU and the monitor and the recorder to the others.
+    ``namespace`` puts every node in it (``arm1``: ``/arm1/joint_sim``, its topics
+    ``/arm1/joint_states``, ...); in lockstep the arm's ``/clock`` is ``<namespace>/clock``, so
+    that two lockstep arms keep their own time. Every params file is checked as the nodes
+    will check it (:func:`ebac_ros.preset.check_params_files`), before any node starts.
     """
     if mode not in MODES:
         raise EbacValueError('mode', f'{mode!r}: choose one of {", ".join(MODES)}')
     if loop not in LOOPS:
         raise EbacValueError('loop', f'{loop!r}: choose one of {", ".join(LOOPS)}')
+    ns = parse_namespace(namespace)
     duration = parse_duration(mode, duration_s)
     recording = parse_bool('record', record)
     pinning = parse_loop_cpu(loop_cpu)
@@ -192,11 +206,8 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
         if not extra.is_file():
             raise EbacValueError('params_file', f'no file {extra}')
         files.append(extra)
-    for path in files:
-        try:
-            load_preset(str(path))
-        except EbacValueError as err:
-            raise EbacValueError('params_file', f'{path}: {err}') from err
+    # Raises naming the file, the node and the parameter: types, ranges, the guard.
+    check_params_files(files, ns)
     lockstep = mode == 'lockstep'
     subscribers, topics = start_gate(recording, lockstep)
     per_node: Dict[str, Dict[str, Any]] = {}
@@ -232,8 +243,19 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
                                                     for n in HOSTS['ebac_loop']}))
             continue
         nodes.append(NodePlan(name, {name: params}))
+    remaps = (f'{CLOCK}:={ns}{CLOCK}',) if lockstep and ns != '/' else ()
     return SessionPlan(preset=preset, mode=mode, duration_s=duration, record=recording,
-                       params_files=tuple(files), nodes=tuple(nodes))
+                       params_files=tuple(files), nodes=tuple(nodes), namespace=ns,
+                       remaps=remaps)
+
+
+def parse_namespace(text: Any) -> str:
+    """Return the namespace of ``namespace:=`` as ROS names it: '' -> '/', 'arm1' -> '/arm1'."""
+    word = str(text).strip()
+    if not _NAMESPACE_RE.match(word):
+        raise EbacValueError('namespace', f'{text!r} is not a ROS namespace (tokens of letters, '
+                             'digits and _, each starting with a letter, separated by /)')
+    return '/' + word.strip('/') if word.strip('/') else '/'
 
 
 def _in_dir(config_dir: Path, preset: str) -> Path:
@@ -248,20 +270,31 @@ def _in_dir(config_dir: Path, preset: str) -> Path:
     return candidate
 
 
-def overrides_yaml(plan: NodePlan) -> str:
-    """Return a params file (YAML) with the plan's parameters, a block per hosted node."""
+def overrides_yaml(plan: NodePlan, namespace: str = '/') -> str:
+    """
+    Return a params file (YAML) with the plan's parameters, a block per hosted node.
+
+    Keyed by each node's fully qualified name in ``namespace`` (``/arm1/joint_sim``), the key
+    rcl matches there.
+    """
     import yaml
-    return yaml.safe_dump({node: {'ros__parameters': dict(params)}
+    return yaml.safe_dump({full_name(namespace, node): {'ros__parameters': dict(params)}
                            for node, params in plan.params.items()}, sort_keys=False)
 
 
-def ros_args(plan: NodePlan, files: Tuple[Path, ...], overrides_file: Path) -> list:
+def ros_args(plan: NodePlan, files: Tuple[Path, ...], overrides_file: Path,
+             namespace: str = '/', remaps: Tuple[str, ...] = ()) -> list:
     """
     Return the ``--ros-args`` of a process of the plan (as ``ros2 launch`` passes them).
 
-    ``overrides_file`` is where the caller wrote :func:`overrides_yaml` of the plan.
+    ``overrides_file`` is where the caller wrote :func:`overrides_yaml` of the plan;
+    ``namespace`` and ``remaps`` are the session's (:attr:`SessionPlan.namespace`, ``remaps``).
     """
     args = ['--ros-args']
+    if namespace != '/':
+        args += ['-r', f'__ns:={namespace}']
+    for rule in remaps:
+        args += ['-r', rule]
     for path in tuple(files) + (Path(overrides_file),):
         args += ['--params-file', str(path)]
     return args

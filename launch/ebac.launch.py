@@ -12,10 +12,14 @@ Arguments: ``preset`` (``share/ebac_ros/config/<preset>.yaml``), ``mode`` (``rea
 preset's rate, or ``lockstep``, flat out), ``duration_s`` (sim time; empty: forever in real
 time, 10 s in lockstep), ``params_file`` (loaded after the preset), ``record`` and
 ``output_dir`` (the recorder's folder), ``loop`` (``composed``: joint_sim and ebac_controller in
-one process, ``ebac_loop``; ``separate``: a process each). They are checked before any node starts
-(:func:`ebac_ros.session.plan_session`); the node list and parameters come from that plan.
-joint_sim starts its first sample once the others are connected, and the launch ends when
-joint_sim does (its duration reached).
+one process, ``ebac_loop``; ``separate``: a process each), ``namespace`` (every node and topic
+under it: ``namespace:=arm1`` runs ``/arm1/joint_sim`` on ``/arm1/joint_states``, a second arm
+beside it). They are checked before any node starts (:func:`ebac_ros.session.plan_session`),
+every params file as the nodes will check it (types, ranges, the stability guard's judgement of
+the starting gains); the node list and parameters come from that plan. joint_sim starts its
+first sample once the others are connected, and the launch ends when joint_sim does (its
+duration reached). A node that exits with a non-zero code ends the launch with exit code 1 and
+the node's reason (its last line on stderr).
 """
 
 import os
@@ -26,7 +30,7 @@ from ebac_ros.session import overrides_yaml, plan_session
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction
 from launch.actions import RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnProcessIO
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -43,7 +47,32 @@ ARGUMENTS = (
     ('loop', 'composed', 'composed (joint_sim and ebac_controller in one process) or separate'),
     ('loop_cpu', '', "CPU for joint_sim's loop thread; the monitor and the recorder run on the "
      'other CPUs (empty: no pinning)'),
+    ('namespace', '', 'Namespace of every node and its topics, e.g. arm1 (empty: the root)'),
 )
+
+
+class NodeFailed(RuntimeError):
+    """A launched node exited with a non-zero code: ``ros2 launch`` then exits with 1."""
+
+
+def _exit_check(name, stderr_lines):
+    """Return the OnProcessExit callback that raises, with the node's reason, on a failure."""
+    def on_exit(event, _context):
+        if event.returncode in (0, None) or event.returncode < 0:
+            return None     # the end of the run, or a signal of the shutdown
+        reason = next((line for line in reversed(stderr_lines) if line.strip()),
+                      '(no output on stderr)')
+        # An exception in an event handler makes the launch service shut down and return 1
+        # ('Caught exception in launch'), which is the exit code of ros2 launch.
+        raise NodeFailed(f'{name} exited with code {event.returncode}: {reason.strip()}')
+    return on_exit
+
+
+def _collect_stderr(stderr_lines):
+    def on_stderr(event):
+        stderr_lines.extend(event.text.decode(errors='replace').splitlines())
+        del stderr_lines[:-20]
+    return on_stderr
 
 
 def _launch_nodes(context):
@@ -57,18 +86,27 @@ def _launch_nodes(context):
         # The session's own values, a block per node the process hosts.
         with tempfile.NamedTemporaryFile('w', prefix=f'{node_plan.name}_', suffix='.yaml',
                                          delete=False) as stream:
-            stream.write(overrides_yaml(node_plan))
+            stream.write(overrides_yaml(node_plan, plan.namespace))
         single = node_plan.nodes == (node_plan.name,)
         nodes[node_plan.name] = Node(
             package=PACKAGE, executable=node_plan.name, output='screen',
-            parameters=params_files + [stream.name],
+            parameters=params_files + [stream.name], namespace=plan.namespace,
+            remappings=[tuple(rule.split(':=', 1)) for rule in plan.remaps],
             # A name would rename every node of a composed process: only for single ones.
             **({'name': node_plan.name} if single else {}))
     loop_process = next(p.name for p in plan.nodes if 'joint_sim' in p.nodes)
     end_with_the_run = RegisterEventHandler(OnProcessExit(
         target_action=nodes[loop_process],
         on_exit=[EmitEvent(event=Shutdown(reason='joint_sim finished its run'))]))
-    return list(nodes.values()) + [end_with_the_run]
+    failures = []
+    for name, node in nodes.items():
+        stderr_lines = []
+        failures += [
+            RegisterEventHandler(OnProcessIO(target_action=node,
+                                             on_stderr=_collect_stderr(stderr_lines))),
+            RegisterEventHandler(OnProcessExit(target_action=node,
+                                               on_exit=_exit_check(name, stderr_lines)))]
+    return list(nodes.values()) + failures + [end_with_the_run]
 
 
 def generate_launch_description():

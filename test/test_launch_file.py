@@ -14,6 +14,7 @@ import sys
 import types
 
 from ebac_ros.core.errors import EbacValueError
+from ebac_ros.preset import node_blocks
 from ebac_ros.session import plan_session
 import pytest
 import yaml
@@ -36,7 +37,7 @@ class _Recorded:
 def _stub_modules(share_dir):
     kinds = {}
     for name in ('LaunchDescription', 'DeclareLaunchArgument', 'EmitEvent', 'OpaqueFunction',
-                 'RegisterEventHandler', 'OnProcessExit', 'Shutdown', 'Node'):
+                 'RegisterEventHandler', 'OnProcessExit', 'OnProcessIO', 'Shutdown', 'Node'):
         kinds[name] = type(name, (_Recorded,), {})
 
     class LaunchConfiguration:
@@ -50,7 +51,8 @@ def _stub_modules(share_dir):
         'launch': {'LaunchDescription': kinds['LaunchDescription']},
         'launch.actions': {k: kinds[k] for k in ('DeclareLaunchArgument', 'EmitEvent',
                                                  'OpaqueFunction', 'RegisterEventHandler')},
-        'launch.event_handlers': {'OnProcessExit': kinds['OnProcessExit']},
+        'launch.event_handlers': {'OnProcessExit': kinds['OnProcessExit'],
+                                  'OnProcessIO': kinds['OnProcessIO']},
         'launch.events': {'Shutdown': kinds['Shutdown']},
         'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration},
         'launch_ros': {}, 'launch_ros.actions': {'Node': kinds['Node']},
@@ -93,12 +95,13 @@ def test_declares_the_session_arguments_with_their_defaults(launch):
     declared, _run, _kinds = launch
     assert declared == {'preset': 'paper', 'mode': 'realtime', 'duration_s': '',
                         'params_file': '', 'record': 'true', 'output_dir': '',
-                        'loop': 'composed', 'loop_cpu': ''}
+                        'loop': 'composed', 'loop_cpu': '', 'namespace': ''}
 
 
 @pytest.mark.parametrize('values', [
     {}, {'mode': 'lockstep', 'duration_s': '2.5'}, {'record': 'false', 'loop': 'separate'},
-    {'preset': 'physical', 'output_dir': '/tmp/x'}])
+    {'preset': 'physical', 'output_dir': '/tmp/x'},
+    {'namespace': 'arm1', 'mode': 'lockstep', 'loop': 'separate'}])
 def test_starts_the_plan_of_the_session(launch, values):
     declared, run, _kinds = launch
     nodes, _actions, _created = run(**values)
@@ -111,15 +114,21 @@ def test_starts_the_plan_of_the_session(launch, values):
                                            else None)
         *files, overrides = node.kwargs['parameters']
         assert files == [str(p) for p in plan.params_files]
+        # Keyed by the node's full name, which rcl matches in the node's namespace.
         assert yaml.safe_load(Path(overrides).read_text()) == {
-            name: {'ros__parameters': params} for name, params in node_plan.params.items()}
+            f'{plan.namespace.rstrip("/")}/{name}': {'ros__parameters': params}
+            for name, params in node_plan.params.items()}
+        assert node.kwargs['namespace'] == plan.namespace
+        assert node.kwargs['remappings'] == [tuple(r.split(':=')) for r in plan.remaps]
         Path(overrides).unlink()
 
 
 def test_the_launch_ends_with_joint_sims_run(launch):
     _declared, run, kinds = launch
     nodes, actions, _created = run(mode='lockstep')
-    handler = next(a for a in actions if isinstance(a, kinds['RegisterEventHandler']))
+    handler = next(a for a in actions if isinstance(a, kinds['RegisterEventHandler'])
+                   and 'on_exit' in a.args[0].kwargs
+                   and isinstance(a.args[0].kwargs['on_exit'], list))
     on_exit = handler.args[0]
     assert on_exit.kwargs['target_action'] is next(
         n for n in nodes if n.kwargs['executable'] == 'ebac_loop')
@@ -132,7 +141,8 @@ def test_the_launch_ends_with_joint_sims_run(launch):
     ({'duration_s': 'ten'}, 'duration_s'), ({'preset': 'nope'}, 'preset'),
     ({'params_file': '/no/such.yaml'}, 'params_file'), ({'loop': 'fused'}, 'loop'),
     ({'loop_cpu': 'one'}, 'loop_cpu'), ({'loop_cpu': '4096'}, 'loop_cpu'),
-    ({'loop_cpu': '-1'}, 'loop_cpu')])
+    ({'loop_cpu': '-1'}, 'loop_cpu'), ({'namespace': '1arm'}, 'namespace'),
+    ({'namespace': 'arm 1'}, 'namespace')])
 def test_a_bad_argument_stops_the_launch_before_any_node(launch, values, word):
     _declared, run, kinds = launch
     with pytest.raises(EbacValueError, match=word):
@@ -148,7 +158,8 @@ def test_lockstep_nodes_follow_sim_time_and_joint_sim_waits_for_the_recorder():
     assert plan.node('ebac_controller') == {'use_sim_time': True}
     sim = plan.node('joint_sim')
     assert sim['clock_mode'] == 'lockstep' and sim['wait_for_subscribers'] == 2
-    assert '/dpm_monitor/poles:1' in sim['wait_for_topics']
+    # Relative: joint_sim resolves them in its own namespace.
+    assert 'dpm_monitor/poles:1' in sim['wait_for_topics'].split(',')
     realtime = plan_session(record='false', loop='separate', config_dir=REPO_ROOT / 'config')
     assert realtime.duration_s == 0.0
     assert [n.name for n in realtime.nodes] == ['ebac_controller', 'dpm_monitor', 'joint_sim']
@@ -177,7 +188,99 @@ def test_loop_cpu_keeps_one_cpu_for_the_loop_thread_and_the_others_for_the_reade
 def test_preset_has_a_parameter_block_per_launched_node(preset):
     # The launch file names each node after its executable; the preset's top-level keys are
     # node names, so every launched node must find its ros__parameters block.
+    # The keys are wildcards (/**/joint_sim): a block applies in the root and under any
+    # namespace alike, as rcl matches it.
     content = yaml.safe_load((REPO_ROOT / 'config' / preset).read_text())
-    for node in NODES:
-        block = content.get(node, content.get('/' + node, {}))
-        assert 'ros__parameters' in block, f'{preset}: no {node} block'
+    for namespace in ('/', '/arm1', '/robots/arm2'):
+        for node in NODES:
+            assert node_blocks(content, node, namespace), f'{preset}: no {node} block'
+
+
+class _Exited:
+    def __init__(self, returncode):
+        self.returncode = returncode
+
+
+class _Output:
+    def __init__(self, text):
+        self.text = text
+
+
+def _failure_handlers(actions, kinds, executable):
+    """Return (on_stderr, on_exit) the launch registered for the node of ``executable``."""
+    node = next(a for a in actions if isinstance(a, kinds['Node'])
+                and a.kwargs['executable'] == executable)
+    handlers = [a.args[0] for a in actions if isinstance(a, kinds['RegisterEventHandler'])
+                and a.args[0].kwargs['target_action'] is node]
+    on_stderr = next(h.kwargs['on_stderr'] for h in handlers
+                     if isinstance(h, kinds['OnProcessIO']))
+    on_exit = next(h.kwargs['on_exit'] for h in handlers
+                   if isinstance(h, kinds['OnProcessExit']) and callable(h.kwargs['on_exit']))
+    return on_stderr, on_exit
+
+
+@pytest.mark.parametrize('executable', ['ebac_loop', 'dpm_monitor', 'mcap_recorder'])
+def test_a_node_that_fails_ends_the_launch_with_its_reason(launch, executable):
+    # An exception in an event handler is what makes ros2 launch return 1.
+    _declared, run, kinds = launch
+    _nodes, actions, _created = run()
+    on_stderr, on_exit = _failure_handlers(actions, kinds, executable)
+    on_stderr(_Output(b'[INFO] starting\n'))
+    on_stderr(_Output(b"mcap_recorder: compression: unknown value 'brotli'\n\n"))
+    with pytest.raises(RuntimeError, match=f'{executable} exited with code 2: mcap_recorder: '
+                       "compression: unknown value 'brotli'"):
+        on_exit(_Exited(2), None)
+    # The end of the run and the signals of a shutdown are no failure.
+    for code in (0, -2, -15):
+        assert on_exit(_Exited(code), None) is None
+
+
+def _params(tmp_path, text):
+    path = tmp_path / 'extra.yaml'
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('/**/ebac_controller:\n  ros__parameters:\n    k_pf: 80\n',
+     r'k_pf: wrong type: expected a double, got an integer 80 \(a double needs a decimal '
+     r'point: write 80.0\)'),
+    ('ebac_controller:\n  ros__parameters:\n    alpha: -1.0\n',
+     'alpha: -1.0 is below the minimum 0.0'),
+    ('ebac_controller:\n  ros__parameters:\n    kp_law: cubic\n', "kp_law: 'cubic' is not one"),
+    ('/**:\n  ros__parameters:\n    period_s: 1\n', 'period_s: wrong type'),
+    ('dpm_monitor:\n  ros__parameters:\n    cpus: "4096"\n', 'cpus:'),
+    ('ebac_controller:\n  ros__parameters:\n    k_vf: 0.0\n',
+     'starting gains are refused by the stability guard on the joint_sim model: at e = '),
+    ('ebac_contoller:\n  ros__parameters:\n    k_vf: 1.0\n', "unknown node 'ebac_contoller'"),
+    ('ebac_controller:\n  ros__parameters:\n    k_vff: 1.0\n', "unknown parameter 'k_vff'"),
+])
+def test_a_params_file_the_nodes_would_refuse_stops_the_launch(launch, tmp_path, text, reason):
+    _declared, run, kinds = launch
+    with pytest.raises(EbacValueError, match=f'params_file: .*{reason}'):
+        run(params_file=_params(tmp_path, text))
+    assert not [a for a in _Recorded.created if isinstance(a, kinds['Node'])]
+
+
+def test_the_guard_override_and_a_stable_change_start(launch, tmp_path):
+    _declared, run, _kinds = launch
+    # stability_guard: false is the controller's own override: unjudged, as ros2 param set.
+    nodes, _actions, _created = run(params_file=_params(
+        tmp_path, '/**/ebac_controller:\n  ros__parameters:\n    k_vf: 0.0\n'
+        '    stability_guard: false\n'))
+    assert nodes
+    nodes, _actions, _created = run(params_file=_params(
+        tmp_path, '/**/ebac_controller:\n  ros__parameters:\n    k_pf: 65.0\n    k_vf: 1e1\n'))
+    assert nodes
+
+
+def test_bare_node_keys_are_refused_under_a_namespace(tmp_path):
+    # rcl applies 'ebac_controller:' to /ebac_controller only: under /arm1 it would be ignored.
+    extra = _params(tmp_path, 'ebac_controller:\n  ros__parameters:\n    k_pf: 65.0\n')
+    with pytest.raises(EbacValueError, match='applies to no node under /arm1'):
+        plan_session(namespace='arm1', params_file=extra, config_dir=REPO_ROOT / 'config')
+    assert plan_session(params_file=extra, config_dir=REPO_ROOT / 'config').namespace == '/'
+    wildcard = _params(tmp_path, '/arm1/ebac_controller:\n  ros__parameters:\n    k_pf: 65.0\n')
+    plan = plan_session(namespace='/arm1/', params_file=wildcard, mode='lockstep',
+                        config_dir=REPO_ROOT / 'config')
+    assert plan.namespace == '/arm1' and plan.remaps == ('/clock:=/arm1/clock',)

@@ -31,7 +31,7 @@ from ebac_ros.core.sampled import (analyze_sampled, DELAY_MARGIN_CAP, frozen_zoh
                                    SampledPoleReport)
 from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.entry import run_node, shutdown_safe
+from ebac_ros.nodes.entry import hardware_id, run_node, shutdown_safe, status_name
 from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
 from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, MARKERS_QOS,
@@ -531,8 +531,8 @@ class DpmMonitor(TableParameters, Node):
                            f'the measured delay of {sampled.delay_samples} samples, delay margin '
                            f'{self._margin_samples:g} samples here and '
                            f'{self._step_margin.value:g} for the step')
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: dynamic poles',
-                                  message=message, hardware_id='ebac_ros/dpm_monitor')
+        status = DiagnosticStatus(level=level, name=status_name(self, 'dynamic poles'),
+                                  message=message, hardware_id=hardware_id(self))
         status.values = [
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),

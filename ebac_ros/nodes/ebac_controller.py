@@ -28,7 +28,8 @@ from ebac_ros.core.errors import EbacError, EbacValueError
 from ebac_ros.core.guard import find_unstable_point, GuardFinding
 from ebac_ros.core.reference import RunReference
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.entry import flush_publishers, run_node, shutdown_safe
+from ebac_ros.nodes.entry import (flush_publishers, hardware_id, run_node, shutdown_safe,
+                                  status_name)
 from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.param_thread import ParameterThread
 from ebac_ros.nodes.params import (check_parameters, ConfigPublisher, merged_values, read_all,
@@ -142,8 +143,10 @@ class EbacController(TableParameters, Node):
         self._run_reference = RunReference(self._config.profile,
                                            stamps_are_run_time=self._sim_time)
 
-        self._command_pub = self.create_publisher(Float64MultiArray, topics.COMMANDS,
-                                                  COMMAND_QOS)
+        # Relative to the node's namespace (two arms, two loops): /<ns>/effort_controller/...;
+        # ros2_control's names are a remap away (-r effort_controller/commands:=...).
+        self._command_pub = self.create_publisher(
+            Float64MultiArray, topics.relative(topics.COMMANDS), COMMAND_QOS)
         self._state_pub = self.create_publisher(JointState, '~/state', DATA_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -152,7 +155,8 @@ class EbacController(TableParameters, Node):
         self._on_sample = self._on_joint_state if len(feedback) == 1 else self._on_joint_states
         self._sample_callback = shutdown_safe(self, self._on_sample)
         self._joint_state_sub: Optional[Any] = self.create_subscription(
-            JointState, topics.JOINT_STATES, shutdown_safe(self, self._on_subscribed_sample),
+            JointState, topics.relative(topics.JOINT_STATES),
+            shutdown_safe(self, self._on_subscribed_sample),
             CONTROL_INPUT_QOS, raw=True)
         # The composed loop takes each command back by a call too (send_commands_to).
         self._command_sink: Optional[Callable[[bytes], Any]] = None
@@ -168,6 +172,10 @@ class EbacController(TableParameters, Node):
         self._model_record: Dict[str, Any] = {}
         # The last cycles' state ages and periods: the delay and period the guard judges at.
         self._recent: Deque[Tuple[float, float]] = collections.deque(maxlen=GUARD_WINDOW)
+        # The loop's two topics as resolved (namespace, remaps): each must have one writer.
+        self._loop_topics = (self._command_pub.topic_name,
+                             self.resolve_topic_name(topics.relative(topics.JOINT_STATES)))
+        self._foreign_writers = ''
         self._model_topic = config_topic(full_node_name(self.get_namespace(),
                                                         str(self._values['model_node'])))
         self._guard_refusals = 0
@@ -572,7 +580,14 @@ class EbacController(TableParameters, Node):
         counts = (self._malformed, self._fallbacks, self._stale_commands, self._too_old)
         window, self._window = self._window, []
         self._timing = timing_summary(window)
-        if self._stale:
+        self._foreign_writers = self._second_publishers()
+        if self._foreign_writers:
+            # Another loop's states or commands mixed into this one's: never OK, every period.
+            level = DiagnosticStatus.ERROR
+            if self._foreign_writers != self._last_problem:
+                self.get_logger().error(self._foreign_writers)
+            self._last_problem = self._foreign_writers
+        elif self._stale:
             level = DiagnosticStatus.ERROR
         elif counts != self._reported:
             level = DiagnosticStatus.WARN
@@ -586,6 +601,26 @@ class EbacController(TableParameters, Node):
         self._reported = counts
         self._publish_diagnostic(
             level, 'running' if level == DiagnosticStatus.OK else self._last_problem)
+
+    def _second_publishers(self) -> str:
+        """
+        Return what is wrong with the writers of the loop's topics ('' when nothing).
+
+        One writer of the commands (this node) and at most one of the joint states (the
+        plant): a second one is another loop on the same names (two arms without namespaces)
+        or a stray node, and the samples or commands of both would mix. Counted by GID in
+        the graph, as ``ros2 topic info -v`` lists them.
+        """
+        problems = []
+        for topic, role in zip(self._loop_topics, ('commands', 'joint states')):
+            writers = {bytes(info.endpoint_gid): info for info in
+                       self.get_publishers_info_by_topic(topic)}
+            if len(writers) > 1:
+                names = sorted(f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                               for info in writers.values())
+                problems.append(f'{len(writers)} publishers on {topic} ({", ".join(names)}): '
+                                f'only one may write the {role} of a loop')
+        return '; '.join(problems)
 
     def _event_diagnostic(self, level: bytes, message: str) -> None:
         self._last_problem = message
@@ -601,8 +636,8 @@ class EbacController(TableParameters, Node):
 
     def _publish_diagnostic(self, level: bytes, message: str) -> None:
         p = self._config.params
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: E-BAC controller',
-                                  message=message, hardware_id='ebac_ros/ebac_controller')
+        status = DiagnosticStatus(level=level, name=status_name(self, 'E-BAC controller'),
+                                  message=message, hardware_id=hardware_id(self))
         status.values = [
             KeyValue(key='samples', value=str(self._samples)),
             KeyValue(key='model_source', value=self._model_topic if self._model is not None
@@ -612,6 +647,8 @@ class EbacController(TableParameters, Node):
             KeyValue(key='stale_safe_commands', value=str(self._stale_commands)),
             KeyValue(key='dropped_states', value=str(self._dropped)),
             KeyValue(key='too_old_states', value=str(self._too_old)),
+            KeyValue(key='loop_topics', value=' '.join(self._loop_topics)),
+            KeyValue(key='second_publishers', value=self._foreign_writers or 'none'),
             KeyValue(key='state_ages', value='judged' if self._ages_ok else
                      'not judged: the stamps are not on the clock of this node'),
             *(KeyValue(key=key, value=f'{value:.4g}') for key, value in self._timing.items()),

@@ -149,3 +149,19 @@ def run_node(name: str, build: Callable[[], Union[NodeT, Sequence[Node]]],
         rclpy.try_shutdown()
         _ignore_signals()
     return code
+
+
+def status_name(node: Node, task: str) -> str:
+    """
+    Return a /diagnostics status name, ``'<node>: <task>'``, the node with its namespace.
+
+    ``/diagnostics`` is global: two arms' controllers must not report under one name. In the
+    root namespace this is diagnostic_updater's ``ebac_controller: E-BAC controller``; under
+    ``/arm1`` it reads ``arm1/ebac_controller: E-BAC controller``.
+    """
+    return f'{node.get_fully_qualified_name().lstrip("/")}: {task}'
+
+
+def hardware_id(node: Node) -> str:
+    """Return a status's hardware_id: ``ebac_ros/`` and the node's name with its namespace."""
+    return f'ebac_ros/{node.get_fully_qualified_name().lstrip("/")}'

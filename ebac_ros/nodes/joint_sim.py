@@ -24,7 +24,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.core import JointSimulator
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.entry import flush_publishers, quiet_logger, run_node, shutdown_safe
+from ebac_ros.nodes.entry import (flush_publishers, hardware_id, quiet_logger, run_node,
+                                  shutdown_safe, status_name)
 from ebac_ros.nodes.executor import make_executor, settle_heap, SPIN_PERIOD_S
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
 from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, DATA_QOS, DIAGNOSTICS_QOS
@@ -66,9 +67,10 @@ def parse_wait_for_topics(text: str) -> List[Tuple[str, int]]:
             n = int(count) if count else 1
         except ValueError:
             n = -1
-        if not topic.startswith('/') or n < 1:
-            raise EbacValueError('wait_for_topics', f'bad entry {entry!r}: write /topic or '
-                                 '/topic:COUNT with COUNT >= 1')
+        if not topic.strip('/~') or n < 1:
+            raise EbacValueError('wait_for_topics', f'bad entry {entry!r}: write topic or '
+                                 'topic:COUNT with COUNT >= 1 (a relative topic is in the '
+                                 "node's namespace)")
         wanted.append((topic, n))
     return wanted
 
@@ -135,7 +137,10 @@ class JointSim(TableParameters, Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)  # declares TABLE, reads it into self._values
         values = self._values
-        self._wait_for_topics = parse_wait_for_topics(str(values['wait_for_topics']))
+        # Relative entries resolve in this node's namespace (and through its remaps).
+        self._wait_for_topics = [
+            (self.resolve_topic_name(topic), count)
+            for topic, count in parse_wait_for_topics(str(values['wait_for_topics']))]
         self._sim = JointSimulator(build_model(values), float(values['period_s']),
                                    int(values['substeps']), values['initial_state'])
         joint_count = int(values['joint_count'])
@@ -159,15 +164,19 @@ class JointSim(TableParameters, Node):
             self.get_logger().warning('realtime with use_sim_time: samples are stamped with '
                                       'the /clock time of another node')
 
-        self._state_pub = self.create_publisher(JointState, topics.JOINT_STATES, DATA_QOS)
+        # Relative names: /<ns>/joint_states under a namespace (several arms in one graph).
+        self._state_pub = self.create_publisher(JointState, topics.relative(topics.JOINT_STATES),
+                                                DATA_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK, CLOCK_QOS)
                            if self._lockstep else None)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         # Bytes in and out on the loop's topics (conversions: the CDR layouts and why).
         self._command_sub = self.create_subscription(
-            Float64MultiArray, topics.COMMANDS, shutdown_safe(self, self._on_command), COMMAND_QOS,
+            Float64MultiArray, topics.relative(topics.COMMANDS),
+            shutdown_safe(self, self._on_command), COMMAND_QOS,
             raw=True)
+        self._commands_topic = self._command_sub.topic_name
         self._command_reader = conv.CommandReader(joint_count)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics_timer = self.create_timer(
@@ -306,8 +315,8 @@ class JointSim(TableParameters, Node):
         self._publish_diagnostic(DiagnosticStatus.WARN, message)
 
     def _publish_diagnostic(self, level: bytes, message: str) -> None:
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: simulated joint',
-                                  message=message, hardware_id='ebac_ros/joint_sim')
+        status = DiagnosticStatus(level=level, name=status_name(self, 'simulated joint'),
+                                  message=message, hardware_id=hardware_id(self))
         status.values = [
             KeyValue(key='clock_mode', value=str(self._values['clock_mode'])),
             KeyValue(key='samples', value=str(self._samples)),
@@ -501,13 +510,13 @@ class JointSim(TableParameters, Node):
             subscribers = self._state_pub.get_subscription_count() + (
                 self._sample_sink is not None)
             if subscribers < wanted:
-                missing.append(f'{wanted} subscriptions on {topics.JOINT_STATES} '
+                missing.append(f'{wanted} subscriptions on {self._state_pub.topic_name} '
                                f'(have {subscribers})')
             if self._command_sub is not None and self._command_sub.get_publisher_count() < 1:
-                missing.append(f'a publisher on {topics.COMMANDS}')
+                missing.append(f'a publisher on {self._command_sub.topic_name}')
         for topic, count in self._wait_for_topics:
             have = self.count_subscribers(topic) + (
-                topic == topics.COMMANDS and self._command_sub is None)   # taken directly
+                topic == self._commands_topic and self._command_sub is None)   # taken directly
             if have < count:
                 missing.append(f'{count} subscriptions on {topic} (have {have})')
         return missing

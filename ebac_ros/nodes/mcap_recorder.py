@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import pin_to
-from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe
+from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe, status_name
 from ebac_ros.nodes.message_types import message_class
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, recording_qos, TOPIC_QOS
 from ebac_ros.wire import topics
@@ -36,8 +36,9 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-#: The package's topics (contract table), /parameter_events, /diagnostics and /clock.
-DEFAULT_TOPICS = list(TOPIC_QOS)
+#: The package's topics (contract table), relative to the recorder's namespace (or to each of
+#: its ``namespaces``), and the global /parameter_events, /diagnostics and /clock.
+DEFAULT_TOPICS = [topics.relative(topic) for topic in TOPIC_QOS]
 
 #: Wall time between two takes of what is queued on the recorded topics.
 TAKE_PERIOD_S = 0.005
@@ -55,6 +56,10 @@ class McapRecorder(Node):
         read_only = {'read_only': True}
         self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
             description='topics to record (subscribed when they appear in the graph)',
+            **read_only))
+        self.declare_parameter('namespaces', [''], ParameterDescriptor(
+            description="relative topics are recorded in each of these namespaces ([''] = "
+                        "the recorder's own), e.g. [/arm1, /arm2]: one bag of several arms",
             **read_only))
         self.declare_parameter('output_dir', 'bags', ParameterDescriptor(
             description='directory of the timestamped bag when path is empty', **read_only))
@@ -91,7 +96,9 @@ class McapRecorder(Node):
         # A list the process cannot use raises EbacValueError naming cpus (exit 2).
         pin_to(str(self.get_parameter('cpus').value), self.get_logger())
 
-        self._wanted: List[str] = list(self.get_parameter('topics').value)
+        self._wanted: List[str] = self._resolve_wanted(
+            list(self.get_parameter('topics').value),
+            list(self.get_parameter('namespaces').value))
         compression = str(self.get_parameter('compression').value)
         if compression not in COMPRESSIONS:
             raise EbacValueError(
@@ -134,6 +141,28 @@ class McapRecorder(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._discover()
+
+    def _resolve_wanted(self, wanted: List[str], namespaces: List[str]) -> List[str]:
+        """
+        Return the topics to record as the graph names them: namespaces and remaps applied.
+
+        A relative topic resolves in each of ``namespaces`` ('' = the recorder's own), an
+        absolute one as it is; then the recorder's remap rules apply (``-r /joint_states:=
+        /arm1/joint_states`` records the arm's topic), as they would to a subscription.
+        """
+        resolved: List[str] = []
+        for namespace in namespaces or ['']:
+            for topic in wanted:
+                if namespace and not topic.startswith(('/', '~')):
+                    topic = topics.in_namespace(topic, namespace)
+                try:
+                    name = self.resolve_topic_name(topic)
+                except Exception as err:   # noqa: B902 - rclpy raises several kinds here
+                    raise EbacValueError('topics', f'{topic!r} is not a topic name: '
+                                         f'{err}') from None
+                if name not in resolved:
+                    resolved.append(name)
+        return resolved
 
     # ------------------------------------------------------------------ parameters
     def _validate_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
@@ -257,7 +286,7 @@ class McapRecorder(Node):
         waiting = [t for t in self._wanted
                    if t not in self._subscriptions_by_topic and t not in self._skipped]
         status = DiagnosticStatus()
-        status.name = 'mcap_recorder: recording'
+        status.name = status_name(self, 'recording')
         status.hardware_id = str(writer.path)
         if self._write_errors:
             status.level = DiagnosticStatus.ERROR

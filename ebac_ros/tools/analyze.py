@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='the node whose ~/config record is the model: joint_sim '
                              "(default, as the nodes' model_node), mujoco_joint, dpm_monitor "
                              '(its own plant.* copy) or its topic, e.g. /dpm_monitor/config')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='the arm to analyze in a bag of several (e.g. /arm1: its '
+                             '/arm1/joint_states, /arm1/ebac_controller/state, ...); default '
+                             'the root namespace')
     parser.add_argument('--band', type=float, default=0.02, help='settling band (0.02 = 2 %%)')
     parser.add_argument('--max-segment-s', type=float, default=10.0,
                         help='longest segment analyzed (s after its start)')
@@ -150,7 +154,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                       min_hold_s=max(0.0, args.min_hold_s),
                                       pole_check_max=max(0, args.pole_check_max),
                                       progress=None if args.quiet else sys.stderr, label=label,
-                                      model_node=model_node)
+                                      model_node=model_node, namespace=args.namespace)
             analyses.append(analyze_bag(bag, options))
     except (EbacError, OSError) as err:
         print(f'ebac_analyze: error: {err}', file=sys.stderr)

@@ -15,6 +15,30 @@ DOMINANT = '/dpm_monitor/dominant'
 MARKERS = '/dpm_monitor/markers'
 DIAGNOSTICS = '/diagnostics'
 PARAMETER_EVENTS = '/parameter_events'
+ROSOUT = '/rosout'
+#: The topics that stay global under a node namespace, as in ROS; every other topic of the
+#: package is named relative to the node's namespace (``joint_states``), so the names above
+#: are what they resolve to in the root namespace and ``/arm1/joint_states`` under ``/arm1``.
+GLOBAL_TOPICS = frozenset({CLOCK, DIAGNOSTICS, PARAMETER_EVENTS, ROSOUT})
+
+
+def relative(topic: str) -> str:
+    """Return the name a node creates ``topic`` with: ``'/joint_states'`` -> ``'joint_states'``."""
+    return topic if topic in GLOBAL_TOPICS else topic.lstrip('/')
+
+
+def in_namespace(topic: str, namespace: str) -> str:
+    """
+    Return ``topic`` as it resolves in ``namespace`` (global topics stay as they are).
+
+    ``('/joint_states', '/arm1')`` -> ``'/arm1/joint_states'``; a relative name is taken as
+    relative to ``namespace``; ``''`` and ``'/'`` are the root namespace.
+    """
+    if topic in GLOBAL_TOPICS:
+        return topic
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return f'{ns}/{topic.lstrip("/")}'
+
 
 MOTOR_JOINT = 'motor_joint'
 LINK_JOINT = 'link_joint'

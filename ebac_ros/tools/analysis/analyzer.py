@@ -95,6 +95,9 @@ class AnalysisOptions:
     model_node
         The node whose ``~/config`` record is the model (default joint_sim; mujoco_joint,
         dpm_monitor or any node that publishes ``plant.*``/``drive.*``).
+    namespace
+        The arm to analyze in a bag of several: its nodes' topics are read under it
+        (``/arm1/joint_states``, ``/arm1/joint_sim/config``, ...); '' is the root.
 
     """
 
@@ -108,6 +111,7 @@ class AnalysisOptions:
     progress: Optional[TextIO] = None
     label: Optional[str] = None
     model_node: str = MODEL_NODE
+    namespace: str = ''
 
 
 @dataclass
@@ -368,6 +372,9 @@ class BagAnalyzer:
         self.config = ConfigTracker(options.preset, model_node=options.model_node)
         self.config_topics = config_topics(options.model_node)
         self.read_topics = read_topics(options.model_node)
+        # The arm's names in the bag -> the names the stages know (those of the root).
+        self._bag_names = {topics.in_namespace(t, options.namespace): t
+                           for t in self.read_topics}
         self.out.config = self.config
         self.states = StampWindow(_CS_COLUMNS, WINDOW)
         self.runs = RunTracker()
@@ -402,10 +409,10 @@ class BagAnalyzer:
         done_bytes = 0
         for file in files:
             size = file.stat().st_size
-            for batch in iter_batches(file, self.read_topics, integrity):
+            for batch in iter_batches(file, tuple(self._bag_names), integrity):
                 if self.check.stride == 1 and integrity.expected_counts is not None:
                     self._set_stride(integrity.expected_counts)
-                self._batch(batch.messages)
+                self._batch(self._in_root_names(batch.messages))
                 progress.update(done_bytes + batch.offset, self.out.size_bytes,
                                 self.out.messages_read)
             done_bytes += size
@@ -418,9 +425,17 @@ class BagAnalyzer:
         self.out.elapsed_s = time.monotonic() - started
         return self.out
 
+    def _in_root_names(self, messages: List[Tuple[str, int, bytes]]
+                       ) -> List[Tuple[str, int, bytes]]:
+        """Return ``messages`` with the arm's topic names as the root's (no-op at the root)."""
+        if not self.options.namespace.strip('/'):
+            return messages
+        names = self._bag_names
+        return [(names[topic], *rest) for topic, *rest in messages]
+
     def _set_stride(self, expected: Dict[str, int]) -> None:
         limit = int(self.options.pole_check_max)
-        total = expected.get(TOPICS['poles'], 0)
+        total = expected.get(topics.in_namespace(TOPICS['poles'], self.options.namespace), 0)
         if limit > 0 and total > limit:
             self.check.stride = int(math.ceil(total / limit))
 
