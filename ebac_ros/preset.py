@@ -96,10 +96,11 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                 0.0, 1e7),
         'wait_for_subscribers': ParamSpec(
             1, 'Lockstep: before the first sample wait until this many subscriptions on '
-            '/joint_states are matched and a command publisher is (0 = start at once)', 0, 10000),
+            'joint_states are matched and a command publisher is (0 = start at once)', 0, 10000),
         'wait_for_topics': ParamSpec(
             '', 'Before the first sample also wait for subscriptions on these topics: '
-            'comma-separated TOPIC or TOPIC:COUNT entries (e.g. /dpm_monitor/poles:1)',
+            'comma-separated TOPIC or TOPIC:COUNT entries (e.g. dpm_monitor/poles:1; a '
+            "relative one is in the node's namespace)",
             read_only=True),
         'round_trip_file': ParamSpec('', 'At the end of the run write the state-to-command round '
                                      'trip histogram here as CSV (upper bin edge in us, count; '

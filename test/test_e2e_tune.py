@@ -92,7 +92,7 @@ def test_params_files_load_in_a_session_and_hold_the_predicted_gains(tuned, law)
                         record='false', params_file=str(files[law]))
     assert plan.params_files[-1] == files[law]
     # What the controller loads: the preset, then the file (its values win, as in rcl).
-    block = yaml.safe_load(files[law].read_text())['ebac_controller']['ros__parameters']
+    block = yaml.safe_load(files[law].read_text())['/**/ebac_controller']['ros__parameters']
     assert set(block) <= {'law', 'alpha', 'beta', 'k_pf', 'k_vf'}
     assert all(isinstance(v, float) for k, v in block.items() if k != 'law')
     values = load_preset(preset)

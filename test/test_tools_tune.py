@@ -88,7 +88,7 @@ def test_out_writes_a_params_file_per_law(tmp_path, capsys):
     for law, path in found['run']['files'].items():
         text = open(path).read()
         assert text.startswith('# ') and '--duration 0.5' in text
-        block = yaml.safe_load(text)['ebac_controller']['ros__parameters']
+        block = yaml.safe_load(text)['/**/ebac_controller']['ros__parameters']
         assert block['law'] == law
         # full precision: the file holds exactly the gains whose metrics were predicted
         for key in ('k_pf', 'k_vf') + (('alpha', 'beta') if law == 'ebac' else ()):

@@ -264,7 +264,8 @@ def params_yaml(cand: Candidate, header: Sequence[str]) -> str:
     if cand.law == 'ebac':
         block.update(alpha=float(cand.alpha), beta=float(cand.beta))
     block.update(k_pf=float(cand.k_pf), k_vf=float(cand.k_vf))
-    text = yaml.safe_dump({'ebac_controller': {'ros__parameters': block}}, sort_keys=False)
+    # /**/: the gains apply to the controller in any namespace (an arm's, too).
+    text = yaml.safe_dump({'/**/ebac_controller': {'ros__parameters': block}}, sort_keys=False)
     return ''.join(f'# {line}\n'.rstrip(' ') if line else '#\n' for line in header) + text
 
 
