@@ -11,6 +11,7 @@ the namespace, ``ebac_analyze --namespace`` reports each arm, and a third publis
 ``/arm1/joint_states`` is reported as ERROR by arm1's controller only.
 """
 
+import json
 import os
 from pathlib import Path
 import subprocess
@@ -26,6 +27,7 @@ from ebac_ros.preset import (build_controller, build_model, build_profile, check
                              load_preset)
 from ebac_ros.session import add_listener, overrides_yaml, plan_session, ros_args
 from ebac_ros.tools.analysis.analyzer import AnalysisOptions, analyze_bag
+from ebac_ros.tools.analyze import main as analyze_main
 from ebac_ros.wire import topics
 from ebac_ros.wire.config import parse_config
 import numpy as np
@@ -115,7 +117,8 @@ def _guard_refuses(values, k_vf):
         period_s=values['joint_sim']['period_s']) is not None
 
 
-def test_two_arms_in_one_graph_run_apart_and_a_third_publisher_is_an_error(ros_env, tmp_path):
+def test_two_arms_in_one_graph_run_apart_and_a_third_publisher_is_an_error(ros_env, tmp_path,
+                                                                           capsys):
     env = procutil.with_repo_path(ros_env)
     bag = tmp_path / 'arms.mcap'
     recorder = procutil.start_process(
@@ -226,8 +229,52 @@ def test_two_arms_in_one_graph_run_apart_and_a_third_publisher_is_an_error(ros_e
         assert analysis.pole_check['checked'] > 0
         assert not analysis.pole_check['max_relative_difference'] > 1e-6, analysis.pole_check
     assert load_preset('physical')['joint_sim']['plant.model'] == 'physical'
+    # The command line: one report per arm, as --namespace names it.
+    capsys.readouterr()
+    for ns, analysis in reports.items():
+        analyze_main([str(bag), '--namespace', ns, '--json', '--no-report', '--quiet',
+                      '--pole-check-max', '5'])
+        assert json.loads(capsys.readouterr().out)['samples'] == analysis.samples
     # The root namespace holds no arm: the analysis of it finds no samples.
     assert analyze_bag(bag, AnalysisOptions(pole_check_max=1)).samples == 0
     print('two arms: ' + ', '.join(f'{ns} {a.samples} samples recorded ({lost[ns]} not)'
                                    for ns, a in reports.items()))
     assert os.path.getsize(bag) > 0
+
+
+def test_the_recorder_records_what_its_remaps_name(ros_env, tmp_path):
+    """``-r`` applies to what the recorder records, as it would to any subscription."""
+    env = procutil.with_repo_path(ros_env)
+    bag = tmp_path / 'remapped.mcap'
+    recorder = procutil.start_process(
+        [sys.executable, '-m', 'ebac_ros.nodes.mcap_recorder', '--ros-args',
+         '-r', 'joint_states:=/robot/joint_states', '-p', f'path:={bag}',
+         '-p', 'discovery_period_s:=0.05'], env,
+        stdout=open(tmp_path / 'recorder.log', 'w'), stderr=subprocess.STDOUT)
+    context, driver = procutil.driver_node(env, 'remap_test')
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(driver)
+    try:
+        robot = driver.create_publisher(JointState, '/robot/joint_states', DATA_QOS)
+        plain = driver.create_publisher(JointState, '/joint_states', DATA_QOS)
+        assert procutil.spin_until(executor, lambda: robot.get_subscription_count() == 1,
+                                   30.0, [recorder])
+        procutil.spin_for(executor, 0.5)
+        for i in range(20):
+            msg = JointState(name=['motor_joint'], position=[float(i)])
+            robot.publish(msg)
+            plain.publish(msg)
+        procutil.spin_for(executor, 0.5)
+        assert plain.get_subscription_count() == 0
+        code = procutil.stop_process(recorder)
+    finally:
+        executor.shutdown()
+        driver.destroy_node()
+        import rclpy
+        rclpy.try_shutdown(context=context)
+        procutil.stop_process(recorder)
+    assert code == 0
+    recorded = _read_bag(bag)
+    assert [m.position[0] for m in recorded['/robot/joint_states']] == [float(i)
+                                                                        for i in range(20)]
+    assert '/joint_states' not in recorded
