@@ -235,6 +235,12 @@ def test_two_arms_in_one_graph_run_apart_and_a_third_publisher_is_an_error(ros_e
         analyze_main([str(bag), '--namespace', ns, '--json', '--no-report', '--quiet',
                       '--pole-check-max', '5'])
         assert json.loads(capsys.readouterr().out)['samples'] == analysis.samples
+    # ... or one report per arm the bag holds, side by side.
+    analyze_main([str(bag), '--namespace', 'all', '--json', '--no-report', '--quiet',
+                  '--pole-check-max', '5'])
+    both = json.loads(capsys.readouterr().out)
+    assert [(b['label'], b['samples']) for b in both['bags']] == [
+        ('arms_arm1', reports['/arm1'].samples), ('arms_arm2', reports['/arm2'].samples)]
     # The root namespace holds no arm: the analysis of it finds no samples.
     assert analyze_bag(bag, AnalysisOptions(pole_check_max=1)).samples == 0
     print('two arms: ' + ', '.join(f'{ns} {a.samples} samples recorded ({lost[ns]} not)'

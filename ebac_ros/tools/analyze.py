@@ -79,6 +79,29 @@ def _labels(bags: Sequence[Path]) -> List[str]:
     return out
 
 
+def arms_in(bag: Path) -> List[str]:
+    """
+    Return the namespaces of the arms a bag holds, by their controllers' state topics.
+
+    ``'/arm1/ebac_controller/state'`` is the arm ``/arm1``, ``'/ebac_controller/state'`` the
+    root (``''``); a bag with none gives ``['']``.
+    """
+    from ebac_ros.bag.files import bag_files
+    from ebac_ros.bag.raw import topic_types
+    from ebac_ros.wire.topics import CONTROLLER_STATE
+    found = set()
+    for file in bag_files(bag):
+        found |= {topic[:-len(CONTROLLER_STATE)] for topic in topic_types(file)
+                  if topic.endswith(CONTROLLER_STATE)}
+    return sorted(found) or ['']
+
+
+def _arm_label(label: str, namespace: str) -> str:
+    """Return a bag's label for one of its arms, fit for file names: 'arms_arm1'."""
+    return '_'.join([label] + [part for part in namespace.split('/') if part]) \
+        if namespace.strip('/') else f'{label}_root'
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser."""
     parser = argparse.ArgumentParser(
@@ -104,8 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
                              '(its own plant.* copy) or its topic, e.g. /dpm_monitor/config')
     parser.add_argument('--namespace', default='', metavar='NS',
                         help='the arm to analyze in a bag of several (e.g. /arm1: its '
-                             '/arm1/joint_states, /arm1/ebac_controller/state, ...); default '
-                             'the root namespace')
+                             '/arm1/joint_states, /arm1/ebac_controller/state, ...; default '
+                             'the root namespace), or all: one report per arm the bag holds')
     parser.add_argument('--band', type=float, default=0.02, help='settling band (0.02 = 2 %%)')
     parser.add_argument('--max-segment-s', type=float, default=10.0,
                         help='longest segment analyzed (s after its start)')
@@ -149,13 +172,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     analyses = []
     try:
         for bag, label in zip(args.bags, _labels(args.bags)):
-            options = AnalysisOptions(preset=args.preset, band=args.band,
-                                      max_segment_s=args.max_segment_s,
-                                      min_hold_s=max(0.0, args.min_hold_s),
-                                      pole_check_max=max(0, args.pole_check_max),
-                                      progress=None if args.quiet else sys.stderr, label=label,
-                                      model_node=model_node, namespace=args.namespace)
-            analyses.append(analyze_bag(bag, options))
+            namespaces = arms_in(bag) if args.namespace == 'all' else [args.namespace]
+            for namespace in namespaces:
+                options = AnalysisOptions(
+                    preset=args.preset, band=args.band, max_segment_s=args.max_segment_s,
+                    min_hold_s=max(0.0, args.min_hold_s),
+                    pole_check_max=max(0, args.pole_check_max),
+                    progress=None if args.quiet else sys.stderr,
+                    label=_arm_label(label, namespace) if len(namespaces) > 1 else label,
+                    model_node=model_node, namespace=namespace)
+                analyses.append(analyze_bag(bag, options))
     except (EbacError, OSError) as err:
         print(f'ebac_analyze: error: {err}', file=sys.stderr)
         return 2
