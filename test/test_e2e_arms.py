@@ -55,13 +55,15 @@ RUN_S = 4.0
 MS = 1_000_000
 
 
-def _start_arm(namespace, tmp_path, env):
+def _start_arm(namespace, tmp_path, env, record=False, duration_s='1e6', loop='separate'):
     preset, gains, _refused = ARMS[namespace]
     extra = tmp_path / f'{namespace.strip("/")}_gains.yaml'
     extra.write_text(gains)
-    plan = plan_session(preset=preset, mode='lockstep', duration_s='1e6', record='false',
-                        loop='separate', namespace=namespace, params_file=str(extra))
-    add_listener(plan, RECORDED)
+    plan = plan_session(preset=preset, mode='lockstep', duration_s=duration_s,
+                        record=str(record), loop=loop, namespace=namespace,
+                        params_file=str(extra), output_dir=str(tmp_path / 'bags'))
+    if not record:
+        add_listener(plan, RECORDED)    # the shared recorder
     procs, logs = {}, {}
     for node in plan.nodes:
         overrides = tmp_path / f'{namespace.strip("/")}_{node.name}_overrides.yaml'
@@ -284,3 +286,34 @@ def test_the_recorder_records_what_its_remaps_name(ros_env, tmp_path):
     assert [m.position[0] for m in recorded['/robot/joint_states']] == [float(i)
                                                                         for i in range(20)]
     assert '/joint_states' not in recorded
+
+
+def test_a_namespaced_session_records_its_arm_from_sample_0(ros_env, tmp_path):
+    """The launch's plan with namespace:=arm2 and its own recorder, composed, to its end."""
+    env = procutil.with_repo_path(ros_env)
+    plan, procs, logs = _start_arm('/arm2', tmp_path, env, record=True, duration_s='0.8',
+                                   loop='composed')
+    try:
+        loop = procs['ebac_loop']
+        loop.wait(timeout=120)
+        codes = {name: procutil.stop_process(proc) for name, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            procutil.stop_process(proc)
+    assert set(codes.values()) == {0}, {n: logs[n].read_text()[-1500:] for n in logs}
+    (bag,) = sorted((tmp_path / 'bags').glob('*.mcap'))
+    recorded = _read_bag(bag)
+    stamps = [conv.stamp_to_ns(m.header.stamp) for m in recorded['/arm2/joint_states']]
+    assert stamps == [i * MS for i in range(801)]
+    # The arm's own clock, and nothing in the root namespace but the global topics.
+    assert recorded['/arm2/clock'] and '/clock' not in recorded
+    assert {t for t in recorded if not t.startswith('/arm2/')} <= {'/diagnostics',
+                                                                  '/parameter_events'}
+    values = check_params_files(plan.params_files, '/arm2')
+    x = np.array([[m.position[0], m.velocity[0], m.position[1], m.velocity[1]]
+                  for m in recorded['/arm2/joint_states']])
+    run = simulate_sampled(build_model(values['joint_sim']),
+                           build_controller(values['ebac_controller']), 0.8, 1e-3,
+                           build_profile(values['ebac_controller']),
+                           substeps=int(values['joint_sim']['substeps']))
+    np.testing.assert_allclose(x, run.x, rtol=0, atol=1e-9)
