@@ -307,8 +307,8 @@ def test_a_namespaced_session_records_its_arm_from_sample_0(ros_env, tmp_path):
     assert stamps == [i * MS for i in range(801)]
     # The arm's own clock, and nothing in the root namespace but the global topics.
     assert recorded['/arm2/clock'] and '/clock' not in recorded
-    assert {t for t in recorded if not t.startswith('/arm2/')} <= {'/diagnostics',
-                                                                  '/parameter_events'}
+    root = {t for t in recorded if not t.startswith('/arm2/')}
+    assert root <= {'/diagnostics', '/parameter_events'}, root
     values = check_params_files(plan.params_files, '/arm2')
     x = np.array([[m.position[0], m.velocity[0], m.position[1], m.velocity[1]]
                   for m in recorded['/arm2/joint_states']])
