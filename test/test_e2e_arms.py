@@ -7,8 +7,10 @@ recorder records both (``namespaces:=[/arm1, /arm2]``). Checked: no cross-talk (
 recorded trajectory equals its own ``simulate_sampled`` from sample 0), each stability guard
 judges its own arm's model (a gain unstable on one model and stable on the other is refused
 by the arm it is unstable on), each monitor describes its own model, the status names carry
-the namespace, ``ebac_analyze --namespace`` reports each arm, and a third publisher on
-``/arm1/joint_states`` is reported as ERROR by arm1's controller only.
+the namespace, ``ebac_analyze --namespace`` reports each arm, a third publisher on
+``/arm1/joint_states`` is reported as ERROR by arm1's controller only, and a second writer of
+``/arm2/effort_controller/commands`` by arm2's. Also: the recorder records what its remaps
+name, and a namespaced session as the launch starts it records its arm from sample 0.
 """
 
 import json
@@ -37,6 +39,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.e2e
 
@@ -172,6 +175,15 @@ def test_two_arms_in_one_graph_run_apart_and_a_third_publisher_is_an_error(ros_e
         assert arm2 and all('publishers' not in s.message for s in arm2)
         assert all(_values(s)['second_publishers'] == 'none'
                    for s in arm2)
+        driver.destroy_publisher(intruder)
+        # A second writer of arm2's commands: arm2's controller says so.
+        intruder = driver.create_publisher(Float64MultiArray, '/arm2/effort_controller/commands',
+                                           DATA_QOS)
+        statuses.clear()
+        assert procutil.spin_until(
+            executor, lambda: any(s.name == name['/arm2'] and s.level == DiagnosticStatus.ERROR
+                                  and '2 publishers on /arm2/effort_controller/commands'
+                                  in s.message for s in statuses), 10.0)
         driver.destroy_publisher(intruder)
         time.sleep(max(0.0, RUN_S - 3.7))
         codes = {}
