@@ -72,10 +72,14 @@ def test_the_demo_fails_when_its_bag_lacks_what_the_run_produced(demo_env, tmp_p
     def without_dominant(*args, **kwargs):
         plan = plan_session(*args, **kwargs)
         recorder = plan.node('mcap_recorder')
-        recorder['topics'] = [t for t in DEFAULT_TOPICS if t != topics.DOMINANT]
+        # the default topics are relative to the recorder's namespace (dpm_monitor/dominant)
+        dominant = topics.relative(topics.DOMINANT)
+        recorder['topics'] = [t for t in DEFAULT_TOPICS if t.lstrip('/') != dominant]
+        assert len(recorder['topics']) == len(DEFAULT_TOPICS) - 1
         sim = plan.node('joint_sim')
         sim['wait_for_topics'] = ','.join(
-            e for e in sim['wait_for_topics'].split(',') if not e.startswith(topics.DOMINANT))
+            e for e in sim['wait_for_topics'].split(',')
+            if not e.lstrip('/').startswith(dominant))
         plan.node('dpm_monitor')['wait_for_readers'] = 0
         return plan
 
