@@ -7,7 +7,8 @@ behaves like ros2_control's joint_state_broadcaster and an effort forward contro
 joint order, an extra joint, wall-clock stamps, the last command held). Checked from the bag
 (read with rosbags): the first step's overshoot equals the lockstep run's (the core's sampled
 simulation) within 1 percentage point, and the controller's dropped-state counter equals the
-joint states the bag holds without a controller record. The state-age percentiles are printed;
+joint states the bag holds without a controller record, within the recorder's own count of what
+it missed (its final ``/mcap_recorder/losses`` record). The state-age percentiles are printed;
 they are benchmark figures (benchmarks/bench_realtime.py), not asserted here.
 """
 
@@ -20,6 +21,8 @@ from ebac_ros.core import simulate_sampled, step_metrics
 from ebac_ros.nodes import conversions as conv
 from ebac_ros.preset import build_controller, build_model, build_profile, load_preset
 from ebac_ros.session import plan_session
+from ebac_ros.wire import losses
+from ebac_ros.wire import topics as topics_names
 import numpy as np
 import procutil
 import pytest
@@ -54,6 +57,30 @@ def _records(topics):
                        for _, m in topics['/ebac_controller/state']])
     values = np.array([list(m.position) for _, m in topics['/ebac_controller/state']])
     return stamps, {name: values[:, i] for i, name in enumerate(names)}
+
+
+def _recorder_missed(topics):
+    """Return {topic: missed} of the recorder's final loss record in the bag."""
+    recorded = topics.get(topics_names.RECORDER_LOSSES, ())
+    records = [losses.parse_losses(m.data) for _, m in recorded]
+    assert records and records[-1].final, 'no final loss record in the bag'
+    return {topic: counts.missed for topic, counts in records[-1].topics.items()}
+
+
+def _assert_dropped_adds_up(topics, dropped, unanswered, joint_topic='/joint_states'):
+    """
+    Check the controller's dropped count against the bag and the recorder's loss counts.
+
+    A joint state the recorder missed was answered or dropped, so it may be a dropped one the
+    bag cannot show; a controller record it missed makes its state look unanswered. With no
+    loss the two are equal.
+    """
+    missed = _recorder_missed(topics)
+    lost_states = missed.get(joint_topic, 0)
+    lost_records = missed.get(topics_names.CONTROLLER_STATE, 0)
+    print(f'recorder missed {lost_states} joint states, {lost_records} controller records')
+    assert len(unanswered) - lost_records <= dropped <= len(unanswered) + lost_states, (
+        dropped, len(unanswered), lost_states, lost_records)
 
 
 def _check(topics, joint_topic='/joint_states'):
@@ -92,7 +119,7 @@ def test_separate_loop_under_load_answers_the_newest_state(ros_env, tmp_path):
     metrics, dropped, unanswered = _check(topics)
     assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
     # Every joint state between the first and the last answer was answered or counted.
-    assert dropped == len(unanswered)
+    _assert_dropped_adds_up(topics, dropped, unanswered)
     # The analysis reports the loop's timing per segment, as the records say it.
     from ebac_ros.tools.analysis.analyzer import analyze_bag
     segment = analyze_bag(_bag_of(tmp_path / 'bags')).segments[0]
@@ -130,9 +157,10 @@ def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
             procutil.stop_process(proc)
         for hog in hogs:
             procutil.stop_process(hog)
-    metrics, dropped, unanswered = _check(_read_bag(_bag_of(tmp_path / 'bags')))
+    topics = _read_bag(_bag_of(tmp_path / 'bags'))
+    metrics, dropped, unanswered = _check(topics)
     assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
-    assert dropped == len(unanswered)
+    _assert_dropped_adds_up(topics, dropped, unanswered)
 
 
 def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tmp_path):

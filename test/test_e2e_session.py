@@ -81,7 +81,10 @@ class Session:
         return False
 
     def killpg(self, sig):
-        os.killpg(self.pgid, sig)
+        try:
+            os.killpg(self.pgid, sig)
+        except ProcessLookupError:
+            pass            # every process has ended already (a run with a duration drains)
 
     def wait_exit(self, timeout_s=EXIT_TIMEOUT_S):
         end = time.monotonic() + timeout_s

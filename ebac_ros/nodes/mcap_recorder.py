@@ -54,7 +54,9 @@ SHUTDOWN_DRAIN_LIMIT = 1_000_000
 #: With ``end_with_run``: the topics whose publishers must all have left (after one was seen
 #: on the first): the loop, then the monitor, which ends only once it has answered the loop.
 END_TOPICS = (topics.JOINT_STATES, topics.POLES, topics.DOMINANT)
-#: Wall time the recorded topics must stay quiet after those have left before the bag closes.
+#: With ``end_with_run``: the other topics of the run whose data must be written before the end.
+RUN_DATA_TOPICS = (topics.CONTROLLER_STATE, topics.SAMPLED_POLES, topics.MARKERS)
+#: Wall time the run's topics must stay quiet after those have left before the bag closes.
 END_SETTLE_S = 0.5
 
 
@@ -116,6 +118,12 @@ class McapRecorder(Node):
         # END_TOPICS as the graph names them in the recorded namespaces (every arm's loop).
         self._end_topics = [self._resolve_wanted([topics.relative(topic)], namespaces)
                             for topic in END_TOPICS]
+        # The run's data, whose arrival keeps the bag open; what goes on after the run does
+        # not (a controller still up sends safe commands and its health, this recorder its
+        # own loss counts).
+        self._run_topics = set(self._resolve_wanted(
+            [topics.relative(topic) for topic in END_TOPICS + RUN_DATA_TOPICS], namespaces))
+        self._run_data_taken = False
         compression = str(self.get_parameter('compression').value)
         if compression not in COMPRESSIONS:
             raise EbacValueError(
@@ -282,7 +290,8 @@ class McapRecorder(Node):
 
     def _take(self) -> None:
         writer = self._writer
-        if writer is not None and self._drain(writer, TAKE_LIMIT):
+        self._run_data_taken = False
+        if writer is not None and self._drain(writer, TAKE_LIMIT) and self._run_data_taken:
             self._quiet_since_s = None
 
     def _end_when_drained(self) -> None:
@@ -348,6 +357,7 @@ class McapRecorder(Node):
                     self._gaps[name].observe(taken[1].get('publication_sequence_number'),
                                              count)
                     self._write(writer, name, taken[0], taken[1])
+                    self._run_data_taken |= name in self._run_topics
                     taken_total += 1
                     pending = True
         return taken_total
