@@ -156,6 +156,10 @@ def _answers(loop, ros_env, tmp_path):
     env['ROS_DOMAIN_ID'] = str(procutil.unique_domain_id())
     plan = plan_session(preset='paper', mode='realtime', duration_s='30.0', record='false',
                         loop=loop)
+    # The answers compared are the parameters' validation; the guard's judgement depends on the
+    # delay measured so far (a separate loop's first cycles, a loaded host) and is tested in
+    # test_node_guard and the delay sweeps.
+    plan.node('ebac_controller')['stability_guard'] = False
     probe = Probe(env)
     procs = _start(plan, env, tmp_path)
     answers = []

@@ -58,7 +58,8 @@ from visualization_msgs.msg import MarkerArray
 NODE_NAME = 'dpm_monitor'
 TABLE = PARAMETERS[NODE_NAME]
 
-#: Wall time to wait for the model node's config record before using the own parameters.
+#: Wall time from the first controller record to wait for the model node's config record
+#: before using the own parameters.
 MODEL_FETCH_TIMEOUT_S = 2.0
 #: Published samples that may wait for the model before the oldest are dropped.
 PENDING_LIMIT = 10000
@@ -129,9 +130,9 @@ class DpmMonitor(TableParameters, Node):
             DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._config_pub = ConfigPublisher(self)
         self._config_pub.publish(self._values)
-        self._model_timer = self.create_timer(
-            MODEL_FETCH_TIMEOUT_S, shutdown_safe(self, self._on_model_timeout),
-            clock=self._steady)
+        # Started by the first controller record that finds no model (not at start-up: the
+        # loop, and its model node, may start seconds after this node).
+        self._model_timer: Any = None
         self._model_config_sub = self.create_subscription(
             String, config_topic(self._model_node), shutdown_safe(self, self._on_model_config),
             CONFIG_QOS)
@@ -266,8 +267,8 @@ class DpmMonitor(TableParameters, Node):
         if self._model is None:
             self._set_model(self._own_model, 'own parameters')
             self.get_logger().warning(
-                f'no {config_topic(self._model_node)} within {MODEL_FETCH_TIMEOUT_S:g} s: '
-                'using the own plant.*/drive.* parameters of this node')
+                f'no {config_topic(self._model_node)} within {MODEL_FETCH_TIMEOUT_S:g} s of the '
+                'first controller record: using the own plant.*/drive.* parameters of this node')
 
     def _set_model(self, model: LoopModel, source: str) -> None:
         if self._model_source != source:
@@ -453,6 +454,10 @@ class DpmMonitor(TableParameters, Node):
         if self._model is None:
             self._pending.append((stamp_ns, state_raw))
             del self._pending[:-PENDING_LIMIT]
+            if self._model_timer is None:
+                self._model_timer = self.create_timer(
+                    MODEL_FETCH_TIMEOUT_S, shutdown_safe(self, self._on_model_timeout),
+                    clock=self._steady)
             return
         try:
             msg = deserialize_message(state_raw, JointState)
