@@ -379,12 +379,24 @@ def value_reason(name: str, spec: ParamSpec, value: Any) -> Optional[str]:
         elif expected == 'a string':
             reason += f" (quote it to make it a string: '{value}')"
         return reason
-    numbers = [value] if got in ('a double', 'an integer') else (
-        list(value) if got in ('a double array', 'an integer array') else [])
+    scalar = got in ('a double', 'an integer')
+    return content_reason(name, spec, value, scalar,
+                          got in ('a double array', 'an integer array'))
+
+
+def content_reason(name: str, spec: ParamSpec, value: Any, scalar: bool,
+                   array: bool) -> Optional[str]:
+    """
+    Return why a value of the right type is refused: finiteness, range, choices, own check.
+
+    The one rule of both the launch's check (:func:`value_reason`) and the node's
+    (nodes/params.py); ``scalar``/``array``: the value is a number / a list of numbers.
+    """
+    numbers = [value] if scalar else (list(value) if array else [])
     for number in numbers:
         if not math.isfinite(number):
             return f'{name}: must be finite, got {number!r}'
-    if got in ('a double', 'an integer'):
+    if scalar:
         if spec.min_value is not None and value < spec.min_value:
             return f'{name}: {value!r} is below the minimum {spec.min_value!r}'
         if spec.max_value is not None and value > spec.max_value:

@@ -13,12 +13,11 @@ runs, with a reason that does not name the parameter; :class:`TableParameters` c
 request against the table first, so every refusal reads ``<name>: <why>``.
 """
 
-import math
 from typing import Any, Dict, Iterable, List, Mapping, Optional
 
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.nodes.qos import CONFIG_QOS
-from ebac_ros.preset import ParamSpec
+from ebac_ros.preset import content_reason, ParamSpec
 from ebac_ros.wire.config import config_body, config_tail
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -98,23 +97,9 @@ def check_value(name: str, spec: ParamSpec, value: Any) -> Optional[str]:
         return f'{name}: unsupported value {value!r}'
     if got != expected:
         return _type_reason(name, expected, got, value)
-    numbers: Iterable[Any] = ()
-    if expected in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
-        numbers = (value,)
-    elif expected in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
-        numbers = value
-    for number in numbers:
-        if not math.isfinite(number):
-            return f'{name}: must be finite, got {number!r}'
-    if expected in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
-        if spec.min_value is not None and value < spec.min_value:
-            return f'{name}: {value!r} is below the minimum {spec.min_value!r}'
-        if spec.max_value is not None and value > spec.max_value:
-            return f'{name}: {value!r} is above the maximum {spec.max_value!r}'
-    if spec.choices and value not in spec.choices:
-        return f'{name}: {value!r} is not one of {", ".join(spec.choices)}'
-    why = spec.check(value) if spec.check is not None else None
-    return f'{name}: {why}' if why else None
+    return content_reason(
+        name, spec, value, expected in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER),
+        expected in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY))
 
 
 def check_parameter(table: Table, param: Parameter) -> Optional[str]:
