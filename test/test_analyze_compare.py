@@ -19,7 +19,7 @@ from ebac_ros.tools.analysis.output import change_comparisons
 from ebac_ros.tools.analysis.synthetic import CONFIG_NODES, RunBagWriter, sampled_run
 import pytest
 
-pytestmark = pytest.mark.core
+pytestmark = pytest.mark.e2e
 
 
 def _bag(path, values, run, events=()):

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import get_typestore, Stores
 
-pytestmark = pytest.mark.core
+pytestmark = pytest.mark.e2e
 
 VALUES = load_preset('paper')
 MODEL = build_model(VALUES['joint_sim'])
