@@ -8,10 +8,10 @@ per message), so the CDR bytes are written exactly as received, with the offered
 hash; latched ``~/config`` topics are recorded transient-local. Log times are reception times
 (system clock); chunks close at ``chunk_size_bytes`` and at least every ``flush_period_s``, so
 after a SIGKILL every finished chunk is recoverable. On SIGINT or SIGTERM (once or twice), or with
-``end_with_run`` once the loop and the monitor have left, the queued messages are written, then the
-summary, and the file is closed. What its publishers sent and it never took is counted per topic
-(``~/losses`` records in the bag, the last at close, and ``/diagnostics``;
-:mod:`ebac_ros.wire.losses`). Details: docs/bag.md.
+``end_with_run`` once the loop and the monitor have left, the queued messages are written (after a
+signal, also what arrives until the topics are quiet), then the summary, and the file is closed.
+What its publishers sent and it never took is counted per topic (``~/losses`` records in the
+bag, the last at close, and ``/diagnostics``; :mod:`ebac_ros.wire.losses`). Details: docs/bag.md.
 """
 
 import os
@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.bag.writer import BagWriter, COMPRESSIONS, default_bag_path, qos_profiles_yaml
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import pin_to
+from ebac_ros.nodes import start
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe, status_name
 from ebac_ros.nodes.message_types import message_class
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, LOSSES_QOS, recording_qos, TOPIC_QOS
@@ -51,6 +52,11 @@ TAKE_PERIOD_S = 0.005
 TAKE_LIMIT = 20_000
 #: Messages drained from the subscriptions at shutdown (a bound, should a publisher go on).
 SHUTDOWN_DRAIN_LIMIT = 1_000_000
+#: After a signal: the recorded topics must stay quiet this long (s) before the bag closes, as
+#: the loop that got the same Ctrl-C may still send its last samples ...
+SHUTDOWN_QUIET_S = 0.5
+#: ... but no longer than this (s), should a publisher go on.
+SHUTDOWN_TAIL_S = 3.0
 #: With ``end_with_run``: the topics whose publishers must all have left (after one was seen
 #: on the first): the loop, then the monitor, which ends only once it has answered the loop.
 END_TOPICS = (topics.JOINT_STATES, topics.POLES, topics.DOMINANT)
@@ -362,6 +368,31 @@ class McapRecorder(Node):
                     pending = True
         return taken_total
 
+    def _drain_tail(self, writer: BagWriter) -> int:
+        """
+        After a signal: write what the publishers still send until SHUTDOWN_QUIET_S of quiet.
+
+        A Ctrl-C reaches every process of the group at once, but a busy loop handles it tens of
+        ms later than the recorder and publishes meanwhile; DDS still delivers to the readers
+        after the context is down (they live until the node is destroyed). At most
+        SHUTDOWN_TAIL_S, should a publisher go on (a recorder stopped alone).
+        """
+        taken = 0
+        started_s = quiet_since_s = time.monotonic()
+        while True:
+            count = self._drain(writer, SHUTDOWN_DRAIN_LIMIT)
+            now_s = time.monotonic()
+            if count:
+                taken += count
+                quiet_since_s = now_s
+            elif now_s - quiet_since_s >= SHUTDOWN_QUIET_S:
+                return taken
+            if now_s - started_s >= SHUTDOWN_TAIL_S:
+                quiet_logger(self).warning(
+                    f'topics still active {SHUTDOWN_TAIL_S:g} s after the signal: closing')
+                return taken
+            time.sleep(TAKE_PERIOD_S)
+
     def _write(self, writer: BagWriter, topic: str, data: bytes, info: Dict[str, Any]) -> None:
         log_time_ns = info.get('received_timestamp') or time.time_ns()
         publish_time_ns = info.get('source_timestamp') or log_time_ns
@@ -468,6 +499,8 @@ class McapRecorder(Node):
             return
         # What DDS delivered but the executor had not handed over yet: into the bag too.
         drained = self._drain(writer, SHUTDOWN_DRAIN_LIMIT)
+        if start.signalled and not self.ended:
+            drained += self._drain_tail(writer)
         losses = self._record_losses(writer, final=True)
         self._writer = None
         for event in self._lost_events.values():
