@@ -189,8 +189,10 @@ def test_joint_states_at_10x_the_rate_do_not_raise_the_command_rate(ros_env, tmp
     values = reports[-1][2]
     received = int(values['received_states'])
     flooded = int(values['flooded_states'])
-    # the counts add up: each state received is answered or counted as dropped
-    assert received == int(values['samples']) + int(values['dropped_states'])
+    # the counts add up: each state received (or lost by DDS before the node) is answered or
+    # counted as dropped
+    assert received + int(values['lost_states']) == (int(values['samples'])
+                                                     + int(values['dropped_states']))
     assert 0 < flooded <= int(values['dropped_states']) and received <= sent
     # the rate kept: no two answers closer than half a period once FLOOD_WINDOW states were
     # read (answers are reads; records the probe missed only widen the gaps it sees)

@@ -165,6 +165,13 @@ class EbacController(TableParameters, Node):
             JointState, topics.relative(topics.JOINT_STATES),
             shutdown_safe(self, self._on_subscribed_sample),
             CONTROL_INPUT_QOS, raw=True)
+        # States lost before this node took them (its queue overflowed while the process was
+        # starved): not answered, so counted as dropped too. From the writer's sequence numbers
+        # of the states the node takes itself (the executor's one comes without them): the last
+        # number seen and the states taken since without one.
+        self._lost_states = 0
+        self._last_sequence = 0
+        self._unnumbered = 0
         # The composed loop takes each command back by a call too (send_commands_to).
         self._command_sink: Optional[Callable[[bytes], Any]] = None
         self._feedback_reader = conv.FeedbackReader(self._feedback_joint)
@@ -408,7 +415,9 @@ class EbacController(TableParameters, Node):
         lockstep one sample is in flight at a time, so every sample is answered.
         """
         sub = self._joint_state_sub
+        self._unnumbered += 1                  # the executor's state: no sequence number
         if sub is not None:
+            writers = -1
             with sub.handle:
                 while True:
                     taken = sub.handle.take_message(sub.msg_type, True)
@@ -417,7 +426,29 @@ class EbacController(TableParameters, Node):
                     data = taken[0]
                     self._dropped += 1
                     self._received += 1
+                    if writers < 0:
+                        writers = sub.get_publisher_count()
+                    self._count_lost(taken[1].get('publication_sequence_number'), writers)
         self._on_sample(data)
+
+    def _count_lost(self, sequence: Any, writers: int) -> None:
+        """
+        Count the states lost before this one (numbered ``sequence``) as lost and dropped.
+
+        Only with one writer (several number their samples each from 1); the states taken
+        without a number since the last numbered one fill that many of the numbers between.
+        """
+        last, unnumbered = self._last_sequence, self._unnumbered
+        self._unnumbered = 0
+        if writers != 1 or not isinstance(sequence, int) or sequence <= 0:
+            self._last_sequence = 0
+            return
+        self._last_sequence = sequence
+        if last > 0 and sequence > last:
+            lost = sequence - last - 1 - unnumbered
+            if lost > 0:
+                self._lost_states += lost
+                self._dropped += lost
 
     def _read_sample(self, config: ControllerConfig, reader: Any, data: bytes) -> Any:
         """
@@ -703,6 +734,7 @@ class EbacController(TableParameters, Node):
             KeyValue(key='too_old_states', value=str(self._too_old)),
             KeyValue(key='flooded_states', value=str(self._flooded)),
             KeyValue(key='received_states', value=str(self._received)),
+            KeyValue(key='lost_states', value=str(self._lost_states)),
             KeyValue(key='loop_topics', value=' '.join(self._loop_topics)),
             KeyValue(key='second_publishers', value=self._foreign_writers or 'none'),
             KeyValue(key='state_ages', value='judged' if self._ages_ok else
