@@ -15,12 +15,18 @@ from typing import Any, Dict, Optional, Tuple
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import allowed_cpus, format_cpu_list
 from ebac_ros.preset import check_params_files, full_name, preset_file
-from ebac_ros.wire.topics import CLOCK, DOMINANT, JOINT_STATES, POLES, relative
+from ebac_ros.wire.topics import CLOCK, COMMANDS, DOMINANT, JOINT_STATES, POLES, relative
 
 MODES = ('realtime', 'lockstep')
 #: ``composed``: joint_sim and ebac_controller in one process (``ebac_loop``), as ros2_control
 #: runs hardware and controllers; ``separate``: one process per node.
 LOOPS = ('composed', 'separate')
+#: What the loop closes around: ``joint_sim`` (the package's simulator), ``mujoco``
+#: (``mujoco_joint``, the MJCF behind ros2_control's topics, a process of its own) or ``none``
+#: (real hardware, or any plant behind ros2_control's topics, started by the user).
+PLANTS = ('joint_sim', 'mujoco', 'none')
+#: The plant node each ``plant`` starts.
+PLANT_NODES = {'joint_sim': 'joint_sim', 'mujoco': 'mujoco_joint'}
 #: Lockstep runs flat out: without a duration it would fill the disk with one step.
 LOCKSTEP_DEFAULT_DURATION_S = 10.0
 #: Started first to last: joint_sim last, and it waits for the others (see its docstring).
@@ -67,8 +73,16 @@ class SessionPlan:
     nodes: Tuple[NodePlan, ...]
     #: The namespace of every node ('/': the root), e.g. '/arm1'.
     namespace: str = '/'
-    #: Remap rules every process gets (``from:=to``): a lockstep arm's own clock.
+    #: Remap rules every process gets (``from:=to``): a lockstep arm's own clock, the
+    #: hardware's commands topic.
     remaps: Tuple[str, ...] = ()
+    #: The ``plant`` argument (PLANTS).
+    plant: str = 'joint_sim'
+
+    @property
+    def plant_node(self) -> Optional[str]:
+        """Return the plant node the plan starts (joint_sim, mujoco_joint), None for hardware."""
+        return PLANT_NODES.get(self.plant)
 
     @property
     def last_process(self) -> str:
@@ -76,14 +90,20 @@ class SessionPlan:
         Return the process whose exit ends the session.
 
         With a duration, the last of DRAIN_ORDER that the plan runs (it ends only after the
-        others have drained); forever, the loop's process.
+        others have drained); forever, the loop's process (the controller's with hardware).
         """
         names = [p.name for p in self.nodes]
         if self.duration_s > 0.0:
             for name in reversed(DRAIN_ORDER):
                 if name in names:
                     return name
-        return next(p.name for p in self.nodes if 'joint_sim' in p.nodes)
+        return self.loop_process
+
+    @property
+    def loop_process(self) -> str:
+        """Return the process that hosts the plant node (the controller's with hardware)."""
+        node = self.plant_node or 'ebac_controller'
+        return next(p.name for p in self.nodes if node in p.nodes)
 
     def node(self, name: str) -> Dict[str, Any]:
         """Return the parameters of ROS node ``name`` (``KeyError`` when there is none)."""
@@ -120,9 +140,10 @@ def parse_duration(mode: str, text: Any) -> float:
     return duration_s
 
 
-def start_gate(record: bool, lockstep: bool = False) -> Tuple[int, str]:
+def start_gate(record: bool, lockstep: bool = False,
+               plant_node: str = 'joint_sim') -> Tuple[int, str]:
     """
-    Return joint_sim's ``wait_for_subscribers`` and ``wait_for_topics`` for a session.
+    Return the plant node's ``wait_for_subscribers`` and ``wait_for_topics`` for a session.
 
     The first sample waits until the controller (and the recorder) subscribe to the joint
     states, and the monitor (and the recorder) to what the controller and the monitor publish,
@@ -131,7 +152,7 @@ def start_gate(record: bool, lockstep: bool = False) -> Tuple[int, str]:
     """
     extra = 1 if record else 0
     # Relative names: joint_sim resolves them in its namespace (and through its remaps).
-    topics = [f'ebac_controller/state:{1 + extra}', f'joint_sim/config:{1 + extra}']
+    topics = [f'ebac_controller/state:{1 + extra}', f'{plant_node}/config:{1 + extra}']
     if record:
         # The configs too: a bag whose config records come after the first samples would have
         # samples that nothing in the bag describes yet.
@@ -145,13 +166,15 @@ def start_gate(record: bool, lockstep: bool = False) -> Tuple[int, str]:
 
 def add_listener(plan: 'SessionPlan', topics: Tuple[str, ...]) -> None:
     """
-    Make joint_sim also wait for one more subscriber on each of ``topics`` (a test, the demo).
+    Make the plant node wait for one more subscriber on each of ``topics`` (a test, the demo).
 
     ``/joint_states`` counts in ``wait_for_subscribers``; any other topic in
     ``wait_for_topics``; a listener to both ``/dpm_monitor/poles`` and ``dominant`` in the
     monitor's ``wait_for_readers`` too.
     """
-    sim = plan.node('joint_sim')
+    if plan.plant_node is None:
+        raise EbacValueError('plant', 'no plant node in the plan to wait for listeners')
+    sim = plan.node(plan.plant_node)
     wanted = dict(entry.rsplit(':', 1) for entry in sim['wait_for_topics'].split(',') if entry)
     topics = tuple(relative(topic) for topic in topics)    # the root's names, or relative ones
     for topic in topics:
@@ -194,7 +217,8 @@ def parse_loop_cpu(text: Any) -> Optional[Tuple[int, str]]:
 def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any = '',
                  record: Any = 'true', output_dir: str = '', params_file: str = '',
                  loop: str = 'composed', config_dir: Optional[Path] = None,
-                 loop_cpu: Any = '', namespace: str = '') -> SessionPlan:
+                 loop_cpu: Any = '', namespace: str = '', plant: str = 'joint_sim',
+                 commands_topic: str = '') -> SessionPlan:
     """
     Return the plan of a session from the launch arguments, or raise ``EbacValueError``.
 
@@ -206,7 +230,25 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
     ``/arm1/joint_states``, ...); in lockstep the arm's ``/clock`` is ``<namespace>/clock``, so
     that two lockstep arms keep their own time. Every params file is checked as the nodes
     will check it (:func:`ebac_ros.preset.check_params_files`), before any node starts.
+
+    ``plant`` (PLANTS) is what the loop closes around. ``mujoco`` starts ``mujoco_joint`` (its
+    own process: ``loop`` applies to joint_sim only) and the controller's and the monitor's
+    ``model_node`` is it. ``none`` starts no plant: real time only, forever (the hardware
+    does not end), the model from the monitor's own ``plant.*`` parameters (``model_node``
+    dpm_monitor); ``commands_topic`` names the hardware's effort command topic (ros2_control:
+    ``/<controller>/commands``), remapped for every node.
     """
+    if plant not in PLANTS:
+        raise EbacValueError('plant', f'{plant!r}: choose one of {", ".join(PLANTS)}')
+    if plant == 'none' and mode != 'realtime':
+        raise EbacValueError('mode', f'{mode!r} with plant:=none: real hardware runs in real '
+                             'time only')
+    if plant == 'none' and str(duration_s).strip() not in ('', '0', '0.0'):
+        raise EbacValueError('duration_s', f'{duration_s!r} with plant:=none: the hardware '
+                             'runs until Ctrl-C (no duration)')
+    commands = str(commands_topic).strip()
+    if commands and not re.match(r'^[~/A-Za-z][A-Za-z0-9_/~]*$', commands):
+        raise EbacValueError('commands_topic', f'{commands_topic!r} is not a topic name')
     if mode not in MODES:
         raise EbacValueError('mode', f'{mode!r}: choose one of {", ".join(MODES)}')
     if loop not in LOOPS:
@@ -215,6 +257,8 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
     duration = parse_duration(mode, duration_s)
     recording = parse_bool('record', record)
     pinning = parse_loop_cpu(loop_cpu)
+    if pinning is not None and plant != 'joint_sim':
+        raise EbacValueError('loop_cpu', f"pins joint_sim's loop thread; plant:={plant} has none")
     try:
         files = [preset_file(preset) if config_dir is None
                  else _in_dir(config_dir, preset)]
@@ -228,13 +272,18 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
     # Raises naming the file, the node and the parameter: types, ranges, the guard.
     check_params_files(files, ns)
     lockstep = mode == 'lockstep'
-    subscribers, topics = start_gate(recording, lockstep)
+    plant_node = PLANT_NODES.get(plant)
+    subscribers, topics = start_gate(recording, lockstep, plant_node or 'joint_sim')
     per_node: Dict[str, Dict[str, Any]] = {}
     for name in NODE_ORDER:
         if name == 'mcap_recorder' and not recording:
             continue
-        params: Dict[str, Any] = {}
         if name == 'joint_sim':
+            if plant_node is None:
+                continue
+            name = plant_node
+        params: Dict[str, Any] = {}
+        if name == plant_node:
             params = {'clock_mode': mode, 'duration_s': duration,
                       'wait_for_subscribers': subscribers, 'wait_for_topics': topics,
                       'start_delay_s': START_SETTLE_S}
@@ -252,6 +301,9 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
             params['end_with_run'] = True
         if name == 'mcap_recorder' and output_dir:
             params['output_dir'] = str(output_dir)
+        if plant != 'joint_sim' and name in ('ebac_controller', 'dpm_monitor'):
+            # the model: mujoco_joint's description of its MJCF, or the monitor's own
+            params['model_node'] = plant_node or 'dpm_monitor'
         if pinning is not None:
             if name == 'joint_sim':
                 params['loop_cpu'] = pinning[0]
@@ -260,16 +312,18 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
         per_node[name] = params
     nodes = []
     for name, params in per_node.items():
-        if loop == 'composed' and name in HOSTS['ebac_loop']:
+        if loop == 'composed' and plant == 'joint_sim' and name in HOSTS['ebac_loop']:
             if name == 'joint_sim':   # the loop process starts where joint_sim did
                 nodes.append(NodePlan('ebac_loop', {n: per_node[n]
                                                     for n in HOSTS['ebac_loop']}))
             continue
         nodes.append(NodePlan(name, {name: params}))
     remaps = (f'{CLOCK}:={ns}{CLOCK}',) if lockstep and ns != '/' else ()
+    if commands:
+        remaps += (f'{relative(COMMANDS)}:={commands}',)
     return SessionPlan(preset=preset, mode=mode, duration_s=duration, record=recording,
                        params_files=tuple(files), nodes=tuple(nodes), namespace=ns,
-                       remaps=remaps)
+                       remaps=remaps, plant=plant)
 
 
 def parse_namespace(text: Any) -> str:

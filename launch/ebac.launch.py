@@ -7,6 +7,9 @@ Usage (in a sourced ROS 2 Jazzy workspace)::
     ros2 launch ebac_ros ebac.launch.py mode:=lockstep duration_s:=5.0
     ros2 launch ebac_ros ebac.launch.py preset:=physical params_file:=tuned.yaml
     ros2 launch ebac_ros ebac.launch.py record:=false loop:=separate
+    ros2 launch ebac_ros ebac.launch.py preset:=physical plant:=mujoco
+    ros2 launch ebac_ros ebac.launch.py plant:=none params_file:=my_arm.yaml \
+        commands_topic:=/arm_effort_controller/commands             # real hardware
 
 Arguments: ``preset`` (``share/ebac_ros/config/<preset>.yaml``), ``mode`` (``realtime`` at the
 preset's rate, or ``lockstep``, flat out), ``duration_s`` (sim time; empty: forever in real
@@ -14,14 +17,17 @@ time, 10 s in lockstep), ``params_file`` (loaded after the preset), ``record`` a
 ``output_dir`` (the recorder's folder), ``loop`` (``composed``: joint_sim and ebac_controller in
 one process, ``ebac_loop``; ``separate``: a process each), ``namespace`` (every node and topic
 under it: ``namespace:=arm1`` runs ``/arm1/joint_sim`` on ``/arm1/joint_states``, a second arm
-beside it). They are checked before any node starts (:func:`ebac_ros.session.plan_session`),
-every params file as the nodes will check it (types, ranges, the stability guard's judgement of
-the starting gains); the node list and parameters come from that plan. joint_sim starts its
-first sample once the others are connected. With a duration the monitor ends once it has
-answered every record of the run and the recorder once it has written the monitor's last
-reports; the launch ends with the last of them (forever: with joint_sim). A node that exits
-with a non-zero code ends the launch with exit code 1 and the node's reason (its last line on
-stderr).
+beside it), ``plant`` (``joint_sim``; ``mujoco``: ``mujoco_joint`` runs the MJCF and
+describes its model; ``none``: no plant node, for hardware behind ros2_control's topics, real
+time until Ctrl-C, the model from the monitor's ``plant.*``), ``commands_topic`` (the hardware's
+effort commands topic). They are checked before any node starts
+(:func:`ebac_ros.session.plan_session`), every params file as the nodes will check it (types,
+ranges, the stability guard's judgement of the starting gains); the node list and parameters
+come from that plan. The plant node starts its first sample once the others are connected. With
+a duration the monitor ends once it has answered every record of the run and the recorder once
+it has written the monitor's last reports; the launch ends with the last of them (forever: with
+the plant node, or Ctrl-C). A node that exits with a non-zero code ends the launch with exit
+code 1 and the node's reason (its last line on stderr).
 """
 
 import os
@@ -50,6 +56,10 @@ ARGUMENTS = (
     ('loop_cpu', '', "CPU for joint_sim's loop thread; the monitor and the recorder run on the "
      'other CPUs (empty: no pinning)'),
     ('namespace', '', 'Namespace of every node and its topics, e.g. arm1 (empty: the root)'),
+    ('plant', 'joint_sim', 'joint_sim (the simulator), mujoco (mujoco_joint, the MJCF) or none '
+     '(real hardware behind ros2_control topics, started by you)'),
+    ('commands_topic', '', "The hardware's effort commands topic, e.g. "
+     '/arm_effort_controller/commands (empty: effort_controller/commands)'),
 )
 
 

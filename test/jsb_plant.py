@@ -6,7 +6,9 @@ Written like joint_state_broadcaster and an effort forward controller (JointGrou
 ``/joint_states`` in its own joint order with an extra joint, wall-clock stamps, at 1 kHz from a
 deadline loop; ``/arm_effort_controller/commands`` (``std_msgs/Float64MultiArray``, one entry per
 commanded joint): the last finite command is held and written at the next cycle (read-update-
-write), non-finite ones dropped. ``--hold-samples D`` applies each command D samples later than
+write), non-finite ones dropped; a cycle this process reaches late steps the held command over the
+samples it missed (as the hardware moves on meanwhile), and the end prints how often and the
+longest such hold. ``--hold-samples D`` applies each command D samples later than
 it would be (an actuator delay the controller cannot see). The dynamics are the package's core
 simulator of the preset (the oracle of the E-BAC loop); the node itself is not the package's.
 
@@ -63,10 +65,15 @@ def main():
         msg = JointState()
         msg.name = NAMES
         start = time.monotonic()
+        late_cycles = longest = 0
         while True:
             due = int((time.monotonic() - start) / PERIOD_S)
             if due * PERIOD_S > args.duration_s:
                 break
+            behind = due - sim.step_index
+            if behind > 1:                   # this process was late: the command was held
+                late_cycles += 1
+                longest = max(longest, behind)
             while sim.step_index < due:      # a late cycle catches up on the held command
                 held.append(latest[0])       # write: the newest command, D samples late
                 sim.step(held[0])
@@ -81,6 +88,7 @@ def main():
                 executor.spin_once(timeout_sec=max(next_s - time.monotonic(), 0.0))
         for _ in range(20):
             executor.spin_once(timeout_sec=0.01)
+        print(f'late cycles {late_cycles}, longest hold {longest} samples', flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -54,9 +54,9 @@ class Session:
         pgid = None
         for node in plan.nodes:
             overrides = Path(log_dir) / f'{node.name}_overrides.yaml'
-            overrides.write_text(overrides_yaml(node))
+            overrides.write_text(overrides_yaml(node, plan.namespace))
             cmd = [sys.executable, '-m', f'ebac_ros.nodes.{node.name}'] + ros_args(
-                node, plan.params_files, overrides)
+                node, plan.params_files, overrides, plan.namespace, plan.remaps)
             self.logs[node.name] = Path(log_dir) / f'{node.name}.log'
             with open(self.logs[node.name], 'w') as log:
                 proc = procutil.start_in_group(cmd, env, pgid, stdout=log,
@@ -64,8 +64,8 @@ class Session:
             pgid = proc.pid if pgid is None else pgid
             self.procs[node.name] = proc
         self.pgid = pgid
-        #: The process that runs joint_sim's loop (ebac_loop when composed).
-        self.loop = next(p.name for p in plan.nodes if 'joint_sim' in p.nodes)
+        #: The process that runs the plant's loop (ebac_loop when composed).
+        self.loop = plan.loop_process
 
     def text(self, name):
         return self.logs[name].read_text(errors='replace')

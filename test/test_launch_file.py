@@ -95,13 +95,16 @@ def test_declares_the_session_arguments_with_their_defaults(launch):
     declared, _run, _kinds = launch
     assert declared == {'preset': 'paper', 'mode': 'realtime', 'duration_s': '',
                         'params_file': '', 'record': 'true', 'output_dir': '',
-                        'loop': 'composed', 'loop_cpu': '', 'namespace': ''}
+                        'loop': 'composed', 'loop_cpu': '', 'namespace': '',
+                        'plant': 'joint_sim', 'commands_topic': ''}
 
 
 @pytest.mark.parametrize('values', [
     {}, {'mode': 'lockstep', 'duration_s': '2.5'}, {'record': 'false', 'loop': 'separate'},
     {'preset': 'physical', 'output_dir': '/tmp/x'},
-    {'namespace': 'arm1', 'mode': 'lockstep', 'loop': 'separate'}])
+    {'namespace': 'arm1', 'mode': 'lockstep', 'loop': 'separate'},
+    {'plant': 'mujoco', 'preset': 'physical', 'mode': 'lockstep', 'duration_s': '1'},
+    {'plant': 'none', 'commands_topic': '/arm_effort_controller/commands'}])
 def test_starts_the_plan_of_the_session(launch, values):
     declared, run, _kinds = launch
     nodes, _actions, _created = run(**values)
@@ -154,7 +157,11 @@ def test_the_launch_ends_when_the_last_node_has_drained(launch, values, last):
     ({'params_file': '/no/such.yaml'}, 'params_file'), ({'loop': 'fused'}, 'loop'),
     ({'loop_cpu': 'one'}, 'loop_cpu'), ({'loop_cpu': '4096'}, 'loop_cpu'),
     ({'loop_cpu': '-1'}, 'loop_cpu'), ({'namespace': '1arm'}, 'namespace'),
-    ({'namespace': 'arm 1'}, 'namespace')])
+    ({'namespace': 'arm 1'}, 'namespace'), ({'plant': 'gazebo'}, 'plant'),
+    ({'plant': 'none', 'mode': 'lockstep', 'duration_s': '1'}, 'mode'),
+    ({'plant': 'none', 'duration_s': '5'}, 'duration_s'),
+    ({'plant': 'mujoco', 'loop_cpu': '0'}, 'loop_cpu'),
+    ({'plant': 'none', 'commands_topic': 'two words'}, 'commands_topic')])
 def test_a_bad_argument_stops_the_launch_before_any_node(launch, values, word):
     _declared, run, kinds = launch
     with pytest.raises(EbacValueError, match=word):
@@ -176,6 +183,29 @@ def test_lockstep_nodes_follow_sim_time_and_joint_sim_waits_for_the_recorder():
     assert realtime.duration_s == 0.0
     assert [n.name for n in realtime.nodes] == ['ebac_controller', 'dpm_monitor', 'joint_sim']
     assert realtime.node('joint_sim')['wait_for_subscribers'] == 1
+
+
+def test_the_plant_argument_picks_the_plant_node_and_the_model_source():
+    mujoco = plan_session(plant='mujoco', preset='physical', mode='lockstep', duration_s='1',
+                          config_dir=REPO_ROOT / 'config')
+    # its own process (loop:=composed is joint_sim's), the model from its MJCF's description
+    assert [p.name for p in mujoco.nodes] == ['ebac_controller', 'dpm_monitor', 'mcap_recorder',
+                                              'mujoco_joint']
+    assert mujoco.plant_node == 'mujoco_joint' and mujoco.loop_process == 'mujoco_joint'
+    assert mujoco.node('ebac_controller')['model_node'] == 'mujoco_joint'
+    assert mujoco.node('dpm_monitor')['model_node'] == 'mujoco_joint'
+    gate = mujoco.node('mujoco_joint')
+    assert gate['clock_mode'] == 'lockstep' and gate['duration_s'] == 1.0
+    assert 'mujoco_joint/config:2' in gate['wait_for_topics'].split(',')
+    hardware = plan_session(plant='none', commands_topic='/arm_effort_controller/commands',
+                            config_dir=REPO_ROOT / 'config')
+    # no plant node: forever, ended by Ctrl-C; the model from the monitor's plant.* block
+    assert [p.name for p in hardware.nodes] == ['ebac_controller', 'dpm_monitor',
+                                                'mcap_recorder']
+    assert hardware.plant_node is None and hardware.last_process == 'ebac_controller'
+    assert hardware.node('ebac_controller')['model_node'] == 'dpm_monitor'
+    assert 'end_with_run' not in hardware.node('mcap_recorder')
+    assert hardware.remaps == ('effort_controller/commands:=/arm_effort_controller/commands',)
 
 
 def test_loop_cpu_keeps_one_cpu_for_the_loop_thread_and_the_others_for_the_readers(
