@@ -18,6 +18,7 @@ import time
 from analyze_helpers import strict_json
 from ebac_ros.core import step_metrics
 from ebac_ros.session import plan_session
+from ebac_ros.tools.analysis.analyzer import AnalysisOptions
 import numpy as np
 import procutil
 import pytest
@@ -118,6 +119,11 @@ def test_a_real_time_launch_bag_with_a_change_and_a_reset(ros_env, tmp_path, loo
         y = rec['y'][first:end]
         if seg['run'] == 0:
             keep = t < change_s                  # the step segment ends at the change
+            t, y = t[keep], y[keep]
+        if seg['truncated']:
+            # a run longer than max_segment_s (a late reset on a busy host): the segment, its
+            # final value and so its overshoot end there
+            keep = t <= AnalysisOptions().max_segment_s + 1e-9
             t, y = t[keep], y[keep]
         ref = step_metrics(t, y, 0.0, 0.0, reference=1.0)
         print(f'run {seg["run"]}: rise {seg["rise_time_s"]} (+-{seg["rise_time_bound_s"]}), '

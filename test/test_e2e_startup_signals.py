@@ -8,8 +8,9 @@ running). Whatever it was doing, it must end within the wait with exit code 0, a
 traceback and no ``KeyboardInterrupt``. ``blocked``: started as ebac_demo starts the nodes,
 with the signals blocked until the node's handlers are in place (nodes/start.py), so every
 delay counts. ``plain``: started as a shell would; before the package's first line (the
-interpreter's start-up, up to about 0.1 s here) Python's own handler is in place, so the
-delays start after it.
+interpreter's start-up, 0.1 s here, seconds on a loaded host) Python's own handler is in place,
+so the delays count from the first library the node's modules load (numpy or rclpy mapped in
+the process: the package's handlers are installed before either).
 """
 
 import signal
@@ -24,8 +25,22 @@ import pytest
 pytestmark = pytest.mark.e2e
 
 NODES = ('dpm_monitor', 'ebac_controller', 'mcap_recorder', 'joint_sim', 'ebac_loop')
-DELAYS_S = {'blocked': (0.0, 0.05, 0.15, 0.4, 0.8, 1.5), 'plain': (0.25, 0.6, 1.2)}
+DELAYS_S = {'blocked': (0.0, 0.05, 0.15, 0.4, 0.8, 1.5), 'plain': (0.0, 0.25, 0.6)}
 EXIT_WAIT_S = 30.0
+IMPORT_WAIT_S = 60.0
+
+
+def _wait_for_the_node_modules(proc):
+    """Wait until ``proc`` has mapped numpy or rclpy: its node modules are importing."""
+    end = time.monotonic() + IMPORT_WAIT_S
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            with open(f'/proc/{proc.pid}/maps') as maps:
+                if any('/numpy/' in line or '/rclpy/' in line for line in maps):
+                    return
+        except OSError:
+            return
+        time.sleep(0.002)
 
 
 @pytest.mark.parametrize('launcher', ['blocked', 'plain'])
@@ -46,6 +61,8 @@ def test_sigint_during_start_up_ends_the_node_quietly(ros_env, tmp_path, node, l
             else:
                 proc = procutil.start_process(cmd, env, stdout=log, stderr=subprocess.STDOUT)
         try:
+            if launcher == 'plain':
+                _wait_for_the_node_modules(proc)
             time.sleep(delay_s)
             proc.send_signal(signal.SIGINT)
             try:
