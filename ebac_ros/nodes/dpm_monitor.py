@@ -69,6 +69,9 @@ BATCH_LIMIT = 2000
 #: With ``end_with_run``: wall time the input queue must stay empty after the loop has left
 #: the graph before the monitor ends (a record still in flight arrives within it).
 END_SETTLE_S = 0.5
+#: Wall time between two checks, while the monitor takes records at its idle priority, whether
+#: the loop has left (it then takes its start priority back).
+LEFT_CHECK_PERIOD_S = 0.2
 #: Wall time the end waits for the readers to acknowledge the last reports.
 END_FLUSH_TIMEOUT_S = 5.0
 #: Least wall time between two warnings of lost records.
@@ -199,6 +202,9 @@ class DpmMonitor(TableParameters, Node):
         self.add_on_set_parameters_callback(self._on_validate_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         # Last: everything above (publishers, subscriptions, discovery) at the start priority.
+        self._lowered = False
+        self._start_nice = 0
+        self._left_checked_s = time.monotonic()
         if self._values['idle_priority']:
             self._lower_priority()
 
@@ -217,9 +223,26 @@ class DpmMonitor(TableParameters, Node):
             self.get_logger().info('idle_priority: thread priorities are not available here')
             return
         try:
+            self._start_nice = os.getpriority(os.PRIO_PROCESS, 0)
             os.setpriority(os.PRIO_PROCESS, 0, LOW_PRIORITY_NICE)
+            self._lowered = True
         except OSError as err:
             self.get_logger().warning(f'idle_priority: could not lower the priority: {err}')
+
+    def _restore_priority(self) -> None:
+        """
+        Once the loop has left: the start priority back, if the system allows it.
+
+        Nothing is left to yield to, and beside busy processes a nice-19 thread gets about 1.5 %
+        of a CPU: the records still queued (up to ten seconds of them) would take minutes. Raising
+        the priority needs CAP_SYS_NICE or RLIMIT_NICE; without them the drain goes on at 19.
+        """
+        self._lowered = False
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, self._start_nice)
+        except OSError:
+            return
+        self.get_logger().info('the loop has left: the analysis back at its start priority')
 
     # -- parameters of this node -----------------------------------------------------------
     def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:
@@ -385,7 +408,12 @@ class DpmMonitor(TableParameters, Node):
                 data, info = taken
                 self._taken += 1
                 self._idle_since_s = None
-                self._last_input_s = time.monotonic()
+                now_s = self._last_input_s = time.monotonic()
+                if self._lowered and now_s - self._left_checked_s > LEFT_CHECK_PERIOD_S:
+                    # behind at nice 19 (a batch takes seconds then): has the loop left?
+                    self._left_checked_s = now_s
+                    if self._loop_has_left():
+                        self._restore_priority()
                 age_s = conv.state_age_s(data)
                 if age_s == age_s:
                     self._ages.append(age_s)
@@ -397,6 +425,13 @@ class DpmMonitor(TableParameters, Node):
         if self._values['end_with_run']:
             self._end_when_drained()
 
+    def _loop_has_left(self) -> bool:
+        """Return whether ``joint_states`` had a publisher and has none now."""
+        if self.count_publishers(self._loop_topic):
+            self._loop_seen = True
+            return False
+        return self._loop_seen
+
     def _end_when_drained(self) -> None:
         """
         End the node once the loop has left and every record it sent is answered.
@@ -406,13 +441,11 @@ class DpmMonitor(TableParameters, Node):
         that. The last reports are acknowledged by the readers (the recorder) before the
         context shuts down, so a launch that waits for this exit loses none of them.
         """
-        publishers = self.count_publishers(self._loop_topic)
-        if publishers:
-            self._loop_seen = True
+        if not self._loop_has_left():
             self._idle_since_s = None
             return
-        if not self._loop_seen:
-            return
+        if self._lowered:
+            self._restore_priority()
         now_s = time.monotonic()
         if self._idle_since_s is None:
             self._idle_since_s = now_s
