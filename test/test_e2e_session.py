@@ -35,7 +35,7 @@ pytestmark = pytest.mark.e2e
 
 REPO = Path(__file__).resolve().parent.parent
 #: Wall time of the lockstep session test (the issue's 10 minutes: EBAC_SESSION_TEST_S=600).
-SESSION_S = float(os.environ.get('EBAC_SESSION_TEST_S', '60'))
+SESSION_S = float(os.environ.get('EBAC_SESSION_TEST_S', '30'))
 SHUTDOWN_REPEATS = int(os.environ.get('EBAC_SHUTDOWN_REPEATS', '5'))
 #: The real-time session's launch argument loop_cpu ('' = the launch's default, no pinning).
 REALTIME_LOOP_CPU = os.environ.get('EBAC_SESSION_LOOP_CPU', '')

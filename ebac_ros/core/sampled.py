@@ -58,8 +58,13 @@ def measured_delay_samples(ages_s: Sequence[float], period_s: float,
     configured worst case). A state d periods and a fraction old is answered by the command
     of sample k + d (the fraction is within the hold): d = floor(p99 / T).
     """
-    ages = sorted(a for a in ages_s if a == a)
-    p99 = ages[min(len(ages) - 1, int(0.99 * len(ages)))] if ages else 0.0
+    ages = np.fromiter(ages_s, dtype=float)
+    ages = ages[~np.isnan(ages)]
+    p99 = 0.0
+    if ages.size:
+        # the order statistic of the sorted ages, without sorting them all
+        k = min(ages.size - 1, int(0.99 * ages.size))
+        p99 = float(np.partition(ages, k)[k])
     delay_s = max(p99, float(floor_s))
     return max(0, int(math.floor(delay_s / require_positive('period_s', period_s) + 1e-9)))
 
