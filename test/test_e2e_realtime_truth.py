@@ -12,6 +12,8 @@ it missed (its final ``/mcap_recorder/losses`` record). The state-age percentile
 they are benchmark figures (benchmarks/bench_realtime.py), not asserted here.
 """
 
+import contextlib
+import io
 from pathlib import Path
 import re
 import signal
@@ -181,6 +183,16 @@ def test_a_ros2_control_like_plant_under_load(ros_env, tmp_path):
     joint = np.array(sorted({conv.stamp_to_ns(m.header.stamp)
                              for _, m in topics['/joint_states']}))
     assert int(round(np.max(np.diff(joint)) * 1e-6)) >= longest_hold - 1
+    # The analysis takes the model the controller used (its config record's model_node).
+    from analyze_helpers import strict_json
+    from ebac_ros.tools.analyze import main as analyze
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        assert analyze([str(_bag_of(tmp_path / 'bags')), '--json', '--no-report',
+                        '--quiet']) in (0, 1)
+    doc = strict_json(out.getvalue())
+    assert doc['config']['model_node'] == 'dpm_monitor'
+    assert [s['kind'] for s in doc['segments']][:1] == ['step'], doc['segments']
     if longest_hold <= KEPT_TIME_HOLD_SAMPLES:
         # The hardware kept its time: what the package's loop did is the lockstep step.
         assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0

@@ -21,6 +21,7 @@ from typing import List, Optional, Sequence
 
 from ebac_ros.core.errors import EbacError
 from ebac_ros.tools.analysis.analyzer import DEFAULT_POLE_CHECK_MAX
+from ebac_ros.tools.analysis.config import MODEL_NODE
 
 
 #: Keys of the --json object of one bag (tested against bag_dict and docs/analyze.md).
@@ -96,6 +97,28 @@ def arms_in(bag: Path) -> List[str]:
     return sorted(found) or ['']
 
 
+def model_node_in(bag: Path, namespace: str = '') -> Optional[str]:
+    """
+    Return the model node the bag's controller used (its config record's ``model_node``).
+
+    None when the bag has no readable controller config record, or it names none.
+    """
+    from ebac_ros.bag.files import bag_files
+    from ebac_ros.bag.raw import iter_raw
+    from ebac_ros.tools.analysis.config import model_node_name
+    from ebac_ros.wire.cdr import unpack_string
+    from ebac_ros.wire.config import parse_config
+    topic = f'{namespace.rstrip("/")}/ebac_controller/config'
+    for file in bag_files(bag):
+        try:
+            for _topic, _log_ns, data in iter_raw(file, [topic]):
+                value = parse_config(unpack_string(data)).parameters.get('model_node')
+                return model_node_name(str(value)) if value else None
+        except (ValueError, OSError, EbacError):
+            return None
+    return None
+
+
 def _arm_label(label: str, namespace: str) -> str:
     """Return a bag's label for one of its arms, fit for file names: 'arms_arm1'."""
     return '_'.join([label] + [part for part in namespace.split('/') if part]) \
@@ -121,10 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--preset', default=None,
                         help='preset for nodes whose config topic the bag lacks (an explicit '
                              'choice, labelled "preset (user choice)"; default: none)')
-    parser.add_argument('--model-node', default='joint_sim', metavar='NODE',
-                        help='the node whose ~/config record is the model: joint_sim '
-                             "(default, as the nodes' model_node), mujoco_joint, dpm_monitor "
-                             '(its own plant.* copy) or its topic, e.g. /dpm_monitor/config')
+    parser.add_argument('--model-node', default='auto', metavar='NODE',
+                        help='the node whose ~/config record is the model: auto (default: '
+                             "the model_node of the bag's controller config record, else "
+                             'joint_sim), joint_sim, mujoco_joint, dpm_monitor (its own plant.* '
+                             'copy) or its topic, e.g. /dpm_monitor/config')
     parser.add_argument('--namespace', default='', metavar='NS',
                         help='the arm to analyze in a bag of several (e.g. /arm1: its '
                              '/arm1/joint_states, /arm1/ebac_controller/state, ...; default '
@@ -162,7 +186,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f'--out {args.out} is a file, not a folder')
     from ebac_ros.tools.analysis.config import model_node_name
     try:
-        model_node = model_node_name(args.model_node)
+        model_node = None if args.model_node == 'auto' else model_node_name(args.model_node)
     except ValueError as err:
         parser.error(str(err))
     args.bags = expand_bags(args.bags)
@@ -180,7 +204,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     pole_check_max=max(0, args.pole_check_max),
                     progress=None if args.quiet else sys.stderr,
                     label=_arm_label(label, namespace) if len(namespaces) > 1 else label,
-                    model_node=model_node, namespace=namespace)
+                    model_node=(model_node or model_node_in(bag, namespace)
+                                or MODEL_NODE),
+                    namespace=namespace)
                 analyses.append(analyze_bag(bag, options))
     except (EbacError, OSError) as err:
         print(f'ebac_analyze: error: {err}', file=sys.stderr)
