@@ -29,7 +29,10 @@ sample, so no ROS loop can beat that share here.
 
 ``--composed``: the launch file's sessions (composed and separate loops with the monitor and
 the recorder) against the two ping-pongs, and the composed loop alone (no monitor, no
-recorder): the loop's own ceiling, so that what the readers cost it shows in the same run.
+recorder): the loop's own ceiling, so that what the readers cost it shows in the same run. Its
+cost per sample: the CPU of every process of the session (psutil, from the first sample to the
+loop's end; a reader's drain after it is not counted) per sample, against the raw two-process
+ping-pong's CPU per round trip, both processes together (target: at most 1.5x, issue 18).
 
 Load on this machine moves every number: compare only within one run. Every process is started
 in its own session and stopped by pid (SIGINT, SIGTERM, SIGKILL) in a finally block.
@@ -164,6 +167,8 @@ def role_main(role, executor_kind, count, raw=False, pace_s=0.0):
                   flush=True)
             return
         latencies = []
+        print(json.dumps({'started': True}), flush=True)   # the parent reads the pong's CPU
+        cpu_started = time.process_time()
         started = time.perf_counter()
         for i in range(count):
             sent = time.perf_counter()
@@ -175,8 +180,9 @@ def role_main(role, executor_kind, count, raw=False, pace_s=0.0):
                 executor.spin_once(timeout_sec=1.0)
             latencies.append(time.perf_counter() - sent)
         elapsed = time.perf_counter() - started
+        cpu_s = time.process_time() - cpu_started
         latencies.sort()
-        print(json.dumps({'rate_hz': count / elapsed,
+        print(json.dumps({'rate_hz': count / elapsed, 'cpu_s': cpu_s,
                           'p50_ms': 1e3 * latencies[len(latencies) // 2],
                           'p99_ms': 1e3 * latencies[int(0.99 * (len(latencies) - 1))]}),
               flush=True)
@@ -223,6 +229,15 @@ def _paced_pings(executor, pub, msg, answers, count, pace_s):
             'p50_ms': float(np.percentile(lat_ms, 50)), 'p99_ms': float(np.percentile(lat_ms, 99))}
 
 
+def _cpu_of(proc):
+    """Return the CPU time (user + system, s) of ``proc`` so far, 0 for None."""
+    if proc is None:
+        return 0.0
+    import psutil
+    times = psutil.Process(proc.pid).cpu_times()
+    return times.user + times.system
+
+
 def pingpong(executor_kind, count, timeout_s=60.0, raw=False, pace_s=0.0, inproc=False):
     """
     Return the round-trip rate (or, paced, the on-time share) of a two-process ping-pong.
@@ -239,8 +254,17 @@ def pingpong(executor_kind, count, timeout_s=60.0, raw=False, pace_s=0.0, inproc
         ping = start([sys.executable, __file__, '--role', 'inproc' if inproc else 'ping',
                       '--executor', executor_kind, '--count', count] + extra, env,
                      stdout=subprocess.PIPE, text=True)
+        pong_cpu = _cpu_of(pong)
+        first = ping.stdout.readline()
+        if not pace_s and json.loads(first or '{}').get('started'):
+            pong_cpu = _cpu_of(pong)          # from the first ping on
         out, _ = ping.communicate(timeout=timeout_s)
-        return json.loads(out.strip().splitlines()[-1])
+        result = json.loads((first + out).strip().splitlines()[-1])
+        if 'cpu_s' in result:
+            # Both processes' CPU per round trip (the pong's from psutil, the ping's own).
+            result['cpu_us_per_round_trip'] = 1e6 * (
+                result['cpu_s'] + _cpu_of(pong) - pong_cpu) / count
+        return result
     finally:
         stop(ping)
         stop(pong)
@@ -433,6 +457,10 @@ def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, 
                loop_cpu_us_per_sample=1e6 * used.get(loop_name, float('nan'))
                / max(out['samples'], 1),
                loop_thread_cpu_us_per_sample=1e6 * used.get('loop thread', float('nan'))
+               / max(out['samples'], 1),
+               # every process of the session, the loop thread being part of its process's
+               session_cpu_us_per_sample=1e6 * sum(t for n, t in used.items()
+                                                   if n != 'loop thread')
                / max(out['samples'], 1))
     return out
 
@@ -731,10 +759,13 @@ def composed_main(args, log):
     """Issue 13's figures: the composed loop against its baselines, medians of --reps."""
     runs = {'pingpong_2proc': [], 'pingpong_inproc': [], 'composed': [], 'separate': [],
             'composed_alone': []}
+    pingpong_cpu = []
     for i in range(args.reps):
         print(f'rep {i + 1}/{args.reps}: ping-pongs, composed and separate lockstep '
               'sessions ...', file=log, flush=True)
-        runs['pingpong_2proc'].append(pingpong('events', args.pings, raw=True)['rate_hz'])
+        two = pingpong('events', args.pings, raw=True)
+        runs['pingpong_2proc'].append(two['rate_hz'])
+        pingpong_cpu.append(two['cpu_us_per_round_trip'])
         runs['pingpong_inproc'].append(
             pingpong('events', args.pings, raw=True, inproc=True)['rate_hz'])
         for loop in ('composed', 'separate'):
@@ -748,7 +779,13 @@ def composed_main(args, log):
            'ratio_composed_to_2proc_pingpong': rate['composed'] / rate['pingpong_2proc'],
            'ratio_separate_to_2proc_pingpong': rate['separate'] / rate['pingpong_2proc'],
            'ratio_composed_alone_to_2proc_pingpong': (rate['composed_alone']
-                                                      / rate['pingpong_2proc'])}
+                                                      / rate['pingpong_2proc']),
+           'pingpong_cpu_us_per_round_trip': _median(pingpong_cpu)}
+    for loop in ('composed', 'separate', 'composed_alone'):
+        out[f'{loop}_session_cpu_us_per_sample'] = _median(
+            [r['session_cpu_us_per_sample'] for r in runs[loop]])
+        out[f'{loop}_session_cpu_to_pingpong'] = (out[f'{loop}_session_cpu_us_per_sample']
+                                                  / out['pingpong_cpu_us_per_round_trip'])
     if args.realtime_s > 0:
         bare_runs, rt_runs = [], {'composed': [], 'separate': []}
         for i in range(args.realtime_reps):
@@ -799,6 +836,13 @@ def composed_main(args, log):
               'last run: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items())
               + f' (processes together {total:.0f} % of {100 * (os.cpu_count() or 1)} %, '
               'all cores)')
+    base = out['pingpong_cpu_us_per_round_trip']
+    for loop in ('composed', 'separate', 'composed_alone'):
+        ratio = out[f'{loop}_session_cpu_to_pingpong']
+        print(f'  {loop}: CPU of every process of the session '
+              f"{out[f'{loop}_session_cpu_us_per_sample']:.0f} us per sample = {ratio:.2f}x the "
+              f'raw two-process ping-pong\'s {base:.0f} us per round trip (both processes; '
+              f"{'meets' if ratio <= 1.5 else 'misses'} the 1.5x target)")
     verdict = 'meets' if out['ratio_composed_to_2proc_pingpong'] >= 1.0 else 'misses'
     print(f'  composed / two-process ping-pong = {out["ratio_composed_to_2proc_pingpong"]:.2f} '
           f'({verdict} the 1.0x target)')
