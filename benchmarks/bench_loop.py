@@ -841,7 +841,7 @@ def composed_main(args, log):
         ratio = out[f'{loop}_session_cpu_to_pingpong']
         print(f'  {loop}: CPU of every process of the session '
               f"{out[f'{loop}_session_cpu_us_per_sample']:.0f} us per sample = {ratio:.2f}x the "
-              f'raw two-process ping-pong\'s {base:.0f} us per round trip (both processes; '
+              f"raw two-process ping-pong's {base:.0f} us per round trip (both processes; "
               f"{'meets' if ratio <= 1.5 else 'misses'} the 1.5x target)")
     verdict = 'meets' if out['ratio_composed_to_2proc_pingpong'] >= 1.0 else 'misses'
     print(f'  composed / two-process ping-pong = {out["ratio_composed_to_2proc_pingpong"]:.2f} '
