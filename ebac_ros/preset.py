@@ -7,33 +7,20 @@ experiment), the YAML files in ``config/`` override it per preset, and the offli
 same core objects from the same values. No ROS import here.
 """
 
-from dataclasses import dataclass
+from dataclasses import replace
 import math
 import os
 from pathlib import Path
 import re
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, StepProfile
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import cpu_list_reason
+from ebac_ros.param_tables import OTHER_PARAMETERS, ParamSpec
 import yaml
 
 INF = math.inf
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """A ROS parameter of one node: default, description, range and whether it is read-only."""
-
-    default: Any
-    description: str
-    min_value: Optional[float] = None
-    max_value: Optional[float] = None
-    read_only: bool = False
-    choices: Sequence[str] = ()
-    #: A further check of a value: why it is refused, or None.
-    check: Optional[Callable[[Any], Optional[str]]] = None
 
 
 _PAPER_ZEROS_RE = [-102.0, -102.0, -0.867893, -0.867893]
@@ -242,9 +229,12 @@ def preset_file(name_or_path: str) -> Path:
     return candidate
 
 
-#: Nodes a params file may have a block for besides the table's (their parameters are
-#: checked by the nodes themselves).
-OTHER_NODES = ('mcap_recorder', 'mujoco_joint')
+#: Nodes a params file may have a block for besides the table's (their tables:
+#: :data:`ebac_ros.param_tables.OTHER_PARAMETERS`, ``cpus`` checked as a CPU list here).
+OTHER_NODES = tuple(OTHER_PARAMETERS)
+_OTHER_TABLES: Dict[str, Dict[str, ParamSpec]] = {
+    node: {name: (replace(spec, check=cpu_list_reason) if name == 'cpus' else spec)
+           for name, spec in table.items()} for node, table in OTHER_PARAMETERS.items()}
 #: Parameters every node has (rclpy's own).
 COMMON_PARAMETERS = ('use_sim_time',)
 
@@ -446,11 +436,10 @@ def check_params_files(paths: Sequence[Any], namespace: str = '/') -> Dict[str, 
                 blocks = node_blocks(doc, node, namespace, source=str(path))
             except EbacValueError as err:
                 raise EbacValueError('params_file', str(err)) from err
-            if node in OTHER_NODES:
-                continue
+            table = _OTHER_TABLES[node] if node in OTHER_NODES else PARAMETERS[node]
             for key, block in blocks:
                 for name, value in block.items():
-                    spec = PARAMETERS[node].get(name)
+                    spec = table.get(name)
                     if spec is None:
                         if name in COMMON_PARAMETERS or '*' in key:
                             continue
@@ -459,7 +448,8 @@ def check_params_files(paths: Sequence[Any], namespace: str = '/') -> Dict[str, 
                     reason = value_reason(name, spec, value)
                     if reason is not None:
                         raise EbacValueError('params_file', f'{path}: {key}: {reason}')
-                    merged[node][name] = value
+                    if node not in OTHER_NODES:
+                        merged[node][name] = value
         nodes = [full_name(namespace, n) for n in (*PARAMETERS, *OTHER_NODES)]
         for key in doc:
             if not any(key_matches(str(key), fqn) for fqn in nodes):

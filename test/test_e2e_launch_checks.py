@@ -3,9 +3,9 @@
 
 A params file the nodes would refuse is refused before any node starts, with the reason the
 node would give (``k_pf: 80`` is an integer, ``k_vf: 0.0`` fails the stability guard); a node
-that dies while the session runs (the recorder, given a compression it does not know: a
-value the launch cannot check, since the recorder's parameters are its own) ends the demo with
-exit code 1 and that node's reason. ``test/test_launch_file.py`` checks the same of
+that dies while the session runs (the recorder, given a topic that is not a ROS name: rcl
+resolves the names in the node, with its namespace and remaps) ends the demo with exit code 1
+and that node's reason. ``test/test_launch_file.py`` checks the same of
 ``ros2 launch`` through the launch file's handlers.
 """
 
@@ -48,7 +48,8 @@ def test_a_params_file_the_nodes_would_refuse_starts_no_node(ros_env, tmp_path, 
 
 def test_a_node_that_dies_ends_the_session_with_its_reason(ros_env, tmp_path):
     code, err = _demo(procutil.with_repo_path(ros_env), tmp_path,
-                      '/**/mcap_recorder:\n  ros__parameters:\n    compression: brotli\n')
+                      '/**/mcap_recorder:\n  ros__parameters:\n'
+                      "    topics: ['/bad topic']\n")
     assert code == 1, err
     assert 'mcap_recorder exited with code 2' in err, err
-    assert "compression: unknown value 'brotli'" in err, err
+    assert "topics: '/bad topic' is not a topic name" in err, err

@@ -296,6 +296,14 @@ def _params(tmp_path, text):
      'starting gains are refused by the stability guard on the joint_sim model: at e = '),
     ('ebac_contoller:\n  ros__parameters:\n    k_vf: 1.0\n', "unknown node 'ebac_contoller'"),
     ('ebac_controller:\n  ros__parameters:\n    k_vff: 1.0\n', "unknown parameter 'k_vff'"),
+    # the recorder's and the MuJoCo joint's blocks, by the tables the nodes declare from
+    ('mcap_recorder:\n  ros__parameters:\n    chunk_size_bytes: big\n',
+     'mcap_recorder: chunk_size_bytes: wrong type: expected an integer'),
+    ('mcap_recorder:\n  ros__parameters:\n    compression: gzip\n', "compression: 'gzip'"),
+    ('mcap_recorder:\n  ros__parameters:\n    topic: [/a]\n', "unknown parameter 'topic'"),
+    ('/**/mujoco_joint:\n  ros__parameters:\n    period_s: 5\n',
+     'mujoco_joint: period_s: wrong type: expected a double'),
+    ('mujoco_joint:\n  ros__parameters:\n    clock_mode: fast\n', "clock_mode: 'fast'"),
 ])
 def test_a_params_file_the_nodes_would_refuse_stops_the_launch(launch, tmp_path, text, reason):
     _declared, run, kinds = launch

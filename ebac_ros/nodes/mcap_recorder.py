@@ -27,12 +27,13 @@ from ebac_ros.cpus import pin_to
 from ebac_ros.nodes import start
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe, status_name
 from ebac_ros.nodes.message_types import message_class
+from ebac_ros.nodes.params import declare_from_table, descriptor_for
 from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, LOSSES_QOS, recording_qos, TOPIC_QOS
+from ebac_ros.param_tables import MCAP_RECORDER
 from ebac_ros.wire import cdr, topics
 from ebac_ros.wire.losses import (losses_text, losses_topic, LossRecord, SequenceGaps,
                                   TopicLosses)
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
@@ -71,47 +72,12 @@ class McapRecorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('mcap_recorder', **kwargs)
-        read_only = {'read_only': True}
-        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            description='topics to record (subscribed when they appear in the graph)',
-            **read_only))
-        self.declare_parameter('namespaces', [''], ParameterDescriptor(
-            description="relative topics are recorded in each of these namespaces ([''] = "
-                        "the recorder's own), e.g. [/arm1, /arm2]: one bag of several arms",
-            **read_only))
-        self.declare_parameter('output_dir', 'bags', ParameterDescriptor(
-            description='directory of the timestamped bag when path is empty', **read_only))
-        self.declare_parameter('prefix', 'ebac', ParameterDescriptor(
-            description='bag name prefix: <output_dir>/<prefix>_YYYYmmdd_HHMMSS.mcap',
-            **read_only))
-        self.declare_parameter('path', '', ParameterDescriptor(
-            description="explicit bag path ('' = timestamped name in output_dir)", **read_only))
-        self.declare_parameter('compression', 'zstd', ParameterDescriptor(
-            description='chunk compression: zstd, lz4 or none', **read_only))
-        self.declare_parameter('chunk_size_bytes', 1024 * 1024, ParameterDescriptor(
-            description='a chunk is written when its uncompressed size exceeds this',
-            integer_range=[IntegerRange(from_value=1, to_value=2 ** 31 - 1, step=1)],
-            **read_only))
-        self.declare_parameter('rosbag2_directory', False, ParameterDescriptor(
-            description='write a rosbag2 directory (<name>/<name>_0.mcap + metadata.yaml)',
-            **read_only))
-        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
-            description='period of the graph look-up for new topics',
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        self.declare_parameter('end_with_run', False, ParameterDescriptor(
-            description='close the bag and end once the loop (joint_states) and the monitor '
-                        '(~/poles, ~/dominant) have left the graph and their last messages are '
-                        'written: a session with a duration sets it', **read_only))
-        self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
-            description='close the open chunk at least this often (0 = only by size); bounds '
-                        'what a SIGKILL loses',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
-
+        # Its table (param_tables, which the launch's params check reads too); the topics
+        # default to the package's, cpus below with its own hint.
+        declare_from_table(self, {n: spec for n, spec in MCAP_RECORDER.items() if n != 'cpus'},
+                           overrides={'topics': DEFAULT_TOPICS})
         try:
-            self.declare_parameter('cpus', '', ParameterDescriptor(
-                description='CPUs this process runs on, as taskset -c takes them (0,2 or 1-3; '
-                            "'' = any): the session's loop_cpu keeps the loop's CPU free of "
-                            'the recorder', **read_only))
+            self.declare_parameter('cpus', '', descriptor_for('cpus', MCAP_RECORDER['cpus']))
         except InvalidParameterTypeException:
             raise EbacValueError('cpus', 'a CPU list is a string: quote it, -p "cpus:=\'1\'"') \
                 from None
@@ -142,10 +108,15 @@ class McapRecorder(Node):
             bag_path = default_bag_path(
                 self.get_parameter('output_dir').value, self.get_parameter('prefix').value,
                 suffix='' if directory_mode else '.mcap')
-        self._writer: Optional[BagWriter] = BagWriter(
-            bag_path, compression=compression,
-            chunk_size_bytes=int(self.get_parameter('chunk_size_bytes').value),
-            write_metadata_yaml=directory_mode)
+        try:
+            self._writer: Optional[BagWriter] = BagWriter(
+                bag_path, compression=compression,
+                chunk_size_bytes=int(self.get_parameter('chunk_size_bytes').value),
+                write_metadata_yaml=directory_mode)
+        except OSError as err:
+            # a fact of the file system at start, not of the value: exit 2 with the reason
+            raise EbacValueError('path' if explicit else 'output_dir',
+                                 f'cannot write the bag {bag_path}: {err}') from None
         self.get_logger().info(f'Recording to {self._writer.path}')
 
         self._subscriptions_by_topic: Dict[str, Any] = {}

@@ -21,6 +21,7 @@ from typing import Any, Dict, List, Optional, Tuple
 from ebac_ros.mujoco_plant import (default_mjcf_path, describe_flexible_joint, MujocoJoint,
                                    MujocoModelError)
 from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, CONFIG_QOS, DATA_QOS
+from ebac_ros.param_tables import MUJOCO_JOINT
 from ebac_ros.wire.config import config_text, ConfigRecord
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
@@ -35,36 +36,8 @@ NODE_NAME = 'mujoco_joint'
 WAIT_LOG_PERIOD_S = 5.0
 NS_PER_S = 1_000_000_000
 
-#: name: (default, description, (min, max) or None, read_only)
-PARAMETERS: Dict[str, Tuple[Any, str, Optional[Tuple[float, float]], bool]] = {
-    'mjcf_file': ('', "MJCF file of the plant ('' = the physical preset's "
-                  'config/mujoco/flexible_joint.xml)', None, True),
-    'period_s': (0.001, 'Sample period (s): a whole number of the MJCF timestep', (1e-5, 1.0),
-                 True),
-    'clock_mode': ('realtime', '"realtime": deadline loop, wall-clock stamps; "lockstep": '
-                   'publish /clock, one sample per command', None, True),
-    'joints': (['motor_joint'], 'Joints commanded, in command order (data[i] -> joints[i])',
-               None, True),
-    'link_joint': ('link_joint', "The link's hinge, for the model description (the motor is "
-                   'joints[0])', None, True),
-    'world_angles': (True, 'Publish hinge angles from the world (theta_L), not relative to '
-                     'the parent body', None, True),
-    'publish_model': (True, 'Describe the MJCF as eq. (12) on ~/config (plant.*, drive.*)',
-                      None, True),
-    'duration_s': (0.0, 'Stop after this much simulated time (s); 0 = run forever',
-                   (0.0, 1e7), True),
-    'wait_for_subscribers': (1, 'Before the first sample wait for this many subscriptions on '
-                             'joint_states (and, in lockstep, a command publisher)', None, True),
-    'wait_for_topics': ('', 'Also wait for subscriptions on these topics: TOPIC[:COUNT],...',
-                        None, True),
-    'start_delay_s': (0.0, 'Wall time to wait before the first sample (s)', (0.0, 60.0), True),
-    'command_timeout_s': (0.0, 'Real time: a command older than this becomes 0 (s); 0 = hold '
-                          'the last command forever (ros2_control)', (0.0, 10.0), False),
-    'clock_period_s': (0.01, 'Lockstep: /clock every this much sim time (s)', (0.0, 10.0),
-                       False),
-    'lockstep_timeout_s': (0.5, 'Lockstep: log a stall after this much wall time without the '
-                           "sample's command (s); time holds", (1e-3, 60.0), False),
-}
+#: The node's parameters (the launch's params check reads the same table).
+PARAMETERS = MUJOCO_JOINT
 
 
 def _wanted_topics(text: str) -> List[Tuple[str, int]]:
@@ -81,16 +54,18 @@ class MujocoJointNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, text, limits, read_only) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=text, read_only=read_only)
-            if limits is not None and isinstance(default, float):
+        for name, spec in PARAMETERS.items():
+            descriptor = ParameterDescriptor(description=spec.description,
+                                             read_only=spec.read_only)
+            if spec.min_value is not None and isinstance(spec.default, float):
                 descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=limits[0], to_value=limits[1])]
-            self.declare_parameter(name, default, descriptor)
+                    from_value=spec.min_value, to_value=spec.max_value)]
+            self.declare_parameter(name, spec.default, descriptor)
         self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
-        if self._values['clock_mode'] not in ('realtime', 'lockstep'):
-            raise MujocoModelError(f'clock_mode: {self._values["clock_mode"]!r} is not '
-                                   'realtime or lockstep')
+        for name, spec in PARAMETERS.items():
+            if spec.choices and self._values[name] not in spec.choices:
+                raise MujocoModelError(f'{name}: {self._values[name]!r} is not '
+                                       f'{" or ".join(spec.choices)}')
         path = str(self._values['mjcf_file']) or str(default_mjcf_path())
         self._joints = [str(j) for j in self._values['joints']]
         self._plant = MujocoJoint(path, float(self._values['period_s']), self._joints,
