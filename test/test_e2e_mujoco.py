@@ -211,18 +211,19 @@ def test_real_time_at_1khz_holds_the_last_finite_command(ros_env, tmp_path):
                 'mujoco_joint', '-p', f'duration_s:={RUN_S}'), env, stdout=out,
                 stderr=subprocess.STDOUT)
             ended = procutil.spin_until(executor, lambda: plant.poll() is not None, 120.0)
-            procutil.spin_for(executor, 0.5)
-        code = procutil.stop_process(plant)
+            code = procutil.stop_process(plant)
+            text = log.read_text()
+            done = re.search(r'done: (\d+) samples, (\d+) dropped commands, \d+ unsolicited, '
+                             r'(\d+) samples skipped', text)
+            assert done, text
+            samples, dropped, skipped = (int(g) for g in done.groups())
+            # what is still in flight to this probe on a busy host (reliable: it comes)
+            procutil.spin_until(executor, lambda: len(states) + skipped >= samples, 10.0)
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     assert ended and code == 0
-    text = log.read_text()
-    done = re.search(r'done: (\d+) samples, (\d+) dropped commands, \d+ unsolicited, (\d+) '
-                     r'samples skipped', text)
-    assert done, text
-    samples, dropped, skipped = (int(g) for g in done.groups())
     assert samples == int(round(RUN_S / 0.001)) and dropped == 2
     assert len(states) + skipped == samples     # each sample published or counted as skipped
     stamps = [s[0] for s in states]
