@@ -38,7 +38,9 @@ class Harness:
             declare_from_table(sim, PARAMETERS['joint_sim'], overrides=model_overrides)
             ConfigPublisher(sim).publish(read_all(sim, PARAMETERS['joint_sim']))
             self.nodes.append(sim)
-        self.monitor = DpmMonitor(context=context, parameter_overrides=list(overrides))
+        # idle_priority off: it would lower this (pytest's) thread for the rest of the suite
+        self.monitor = DpmMonitor(context=context, parameter_overrides=[
+            Parameter('idle_priority', value=False), *overrides])
         self.probe = rclpy.create_node('probe', context=context)
         self.nodes += [self.monitor, self.probe]
         self.poles, self.dominant, self.diagnostics = [], [], []

@@ -231,7 +231,7 @@ class DpmMonitor(TableParameters, Node):
 
     def _restore_priority(self) -> None:
         """
-        Once the loop has left: the start priority back, if the system allows it.
+        Once the loop has left (or the node is destroyed): the start priority back, if allowed.
 
         Nothing is left to yield to, and beside busy processes a nice-19 thread gets about 1.5 %
         of a CPU: the records still queued (up to ten seconds of them) would take minutes. Raising
@@ -242,7 +242,8 @@ class DpmMonitor(TableParameters, Node):
             os.setpriority(os.PRIO_PROCESS, 0, self._start_nice)
         except OSError:
             return
-        self.get_logger().info('the loop has left: the analysis back at its start priority')
+        if self.context.ok():
+            self.get_logger().info('the analysis is back at its start priority')
 
     # -- parameters of this node -----------------------------------------------------------
     def _on_validate_parameters(self, params: List[Parameter]) -> SetParametersResult:
@@ -261,6 +262,9 @@ class DpmMonitor(TableParameters, Node):
 
     def destroy_node(self) -> None:
         """Publish the final loss counts; end the step-margin search; destroy the input node."""
+        if self._lowered:
+            # the thread outlives the node in a process that goes on (a test, a composition)
+            self._restore_priority()
         self._step_margin.stop()
         self._core_worker.close()
         if self.context.ok():
