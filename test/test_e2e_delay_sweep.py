@@ -54,8 +54,13 @@ def _run(env, tmp_path, delay, host=None, preset=PRESET, run_s=RUN_S, plant_args
         procs.append(procutil.start_process(host('controller') + node + [
             'ebac_ros.nodes.ebac_controller', '--ros-args', '--params-file', preset,
             # States this old would get the safe command (max_state_age_s 0.02): the sweep
-            # asks what the loop does when they are answered.
-            '-p', 'use_sim_time:=true', '-p', 'max_state_age_s:=1.0'], env))
+            # asks what the loop does when they are answered. The plant publishes D samples of
+            # /clock before its first state; a busy host may hand the controller that state
+            # before the /clock burst, and the sim time then jumps by D periods since it: more
+            # than state_timeout_s (0.1 s) at D > 100, a safe command the plant would take for
+            # the next state's answer.
+            '-p', 'use_sim_time:=true', '-p', 'max_state_age_s:=1.0',
+            '-p', 'state_timeout_s:=1.0'], env))
         procs.append(procutil.start_process(host('monitor') + node + [
             'ebac_ros.nodes.dpm_monitor', '--ros-args', '--params-file', preset,
             '-p', 'wait_for_readers:=1'], env))

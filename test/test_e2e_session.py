@@ -206,7 +206,8 @@ def _client_session(context, session_s):
             future = client.set_parameters([Parameter('k_pf', value=k_pf[
                 (len(results) + 1) % len(k_pf)])])
             executor.spin_until_future_complete(future, timeout_sec=10.0)
-            results.append(future.result().results[0].successful)
+            result = future.result().results[0]
+            results.append((result.successful, result.reason))
             time.sleep(min(10.0, max(end - time.monotonic(), 0.0)))
     finally:
         executor.shutdown()
@@ -214,12 +215,14 @@ def _client_session(context, session_s):
     return results
 
 
-def _run_with_client(plan, env, tmp_path):
+def _run_with_client(plan, env, tmp_path, guard_may_refuse=False):
     """
     Run ``plan`` as the launch does with the client of :func:`_client_session`, then SIGINT.
 
-    Checks every exit code and every set; returns (session, set results, the loop's log, its
-    ``done`` line match).
+    Checks every exit code and every set: each accepted, or with ``guard_may_refuse`` (real
+    time: the guard judges the gains at the delay it measured, which a loaded host raises)
+    refused by the stability guard with its reason. Returns (session, the successful flags of
+    the sets, the loop's log, its ``done`` line match).
     """
     session = Session(plan, env, tmp_path)
     context = rclpy.Context()
@@ -235,7 +238,11 @@ def _run_with_client(plan, env, tmp_path):
         session.stop()
     assert codes == dict.fromkeys(session.procs, 0), {
         name: session.text(name)[-2000:] for name in session.procs}
-    assert set_results and all(set_results)
+    assert set_results
+    for ok, reason in set_results:
+        assert ok or (guard_may_refuse and 'refused by the stability guard' in reason
+                      and 'delay' in reason), reason
+    set_results = [ok for ok, _reason in set_results]
     loop_log = session.text(session.loop)
     done = DONE_RE.search(loop_log)
     assert done, loop_log
@@ -284,7 +291,8 @@ def test_a_realtime_session_with_a_client_answers_every_sample_or_counts_it(ros_
     env = procutil.with_repo_path(ros_env)
     plan = plan_session(preset='paper', mode='realtime', duration_s='1e6', record='true',
                         output_dir=str(tmp_path / 'bags'), loop_cpu=REALTIME_LOOP_CPU)
-    session, set_results, loop_log, done = _run_with_client(plan, env, tmp_path)
+    session, set_results, loop_log, done = _run_with_client(plan, env, tmp_path,
+                                                            guard_may_refuse=True)
     samples, missed, stalls, unsolicited = (int(g) for g in done.groups())
     skipped = int(re.search(r'(\d+) skipped \(late timer\)', loop_log).group(1))
     topics = _read_bag(_bag_of(tmp_path / 'bags'))

@@ -26,7 +26,8 @@ _SPINNING_NODE = textwrap.dedent("""
     from rclpy.executors import ExternalShutdownException
     rclpy.init()
     node = rclpy.create_node('procutil_probe')
-    print('spinning', flush=True)
+    # said from inside the spin (a busy host may signal between a print before it and the spin)
+    said = node.create_timer(0.01, lambda: said.cancel() or print('spinning', flush=True))
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
