@@ -247,8 +247,10 @@ def test_killing_the_monitor_or_the_recorder_leaves_the_loop_at_its_rate(ros_env
         for proc in procs.values():
             procutil.stop_process(proc)
         probe.close()
-    # The rate the machine allowed with the victim running (1 kHz on a quiet machine) holds.
-    assert after >= 0.9 * before, (before, after, per_second)
+    # The loop goes on at the rate the machine allows: a loop the dead reader blocked would
+    # have every window after the lease near 0. (How close to the rate before is a benchmark
+    # figure: the windows of one run vary by 30 % on a busy host, 695-983 samples/s here.)
+    assert after >= 0.5 * before, (before, after, per_second)
 
 
 def _affinities(pid):

@@ -43,11 +43,14 @@ def run(nodes: Tuple[JointSim, EbacController]) -> None:
     """Run joint_sim's loop with the controller on the same executor."""
     sim, controller = nodes
     executor = make_executor(sim.context)
-    executor.add_node(controller)
     try:
+        # inside: a signal may shut the context down between the two lines, and an executor
+        # left without shutdown() aborts the process at exit (its C++ thread still joinable)
+        executor.add_node(controller)
         sim.run(executor)
     finally:
-        executor.remove_node(controller)
+        if controller in executor.get_nodes():
+            executor.remove_node(controller)
         executor.shutdown()
 
 

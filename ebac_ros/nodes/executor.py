@@ -66,12 +66,15 @@ def spin(node: Node, executor: Optional[Executor] = None,
     """
     own = executor is None
     ex = make_executor(node.context) if own else executor
-    ex.add_node(node)
-    settle_heap()
     try:
+        # inside: a signal may shut the context down here, and an events executor left without
+        # shutdown() aborts the process at exit ("terminate called": its thread still joinable)
+        ex.add_node(node)
+        settle_heap()
         while node.context.ok() and not (until is not None and until()):
             ex.spin_once(timeout_sec=SPIN_PERIOD_S)
     finally:
-        ex.remove_node(node)
+        if node in ex.get_nodes():
+            ex.remove_node(node)
         if own:
             ex.shutdown()

@@ -484,10 +484,12 @@ class JointSim(TableParameters, Node):
         own = executor is None
         if executor is None:
             executor = make_executor(self.context)
-        executor.add_node(self)
-        self._schedule_loop_thread()
-        settle_heap()
         try:
+            # inside: a signal may shut the context down here, and an events executor left
+            # without shutdown() aborts the process at exit (its C++ thread still joinable)
+            executor.add_node(self)
+            self._schedule_loop_thread()
+            settle_heap()
             if self._lockstep:
                 self._run_lockstep(executor)
             else:
@@ -502,7 +504,8 @@ class JointSim(TableParameters, Node):
         finally:
             if self._loop_end_s < self._loop_start_s:     # ended by a signal
                 self._loop_end_s = time.monotonic()
-            executor.remove_node(self)
+            if self in executor.get_nodes():
+                executor.remove_node(self)
             if own:
                 executor.shutdown()
             self._log_summary()
