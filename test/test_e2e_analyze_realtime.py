@@ -2,12 +2,14 @@
 ebac_analyze on a real-time launch bag: 20 s, a gain change and a reset, two CPU hogs beside it.
 
 The launch's real-time session (composed and separate, as ``plan_session`` gives it) runs the
-paper preset; a client sets ``k_pf`` 80.0 after about 5 s (as ``ros2 param set``) and calls
-``/joint_sim/reset`` after about 10 s. The bag is analysed as a user would (``ebac_analyze
---json``) and checked against what is computed here from the bag's own states (read with
-rosbags): two runs (the start and the reset), the gains of each step as the config records say,
-times from each run's start, and every step metric present equal to ``step_metrics`` of the
-run's recorded samples within the bound the analysis states with it.
+paper preset with the stability guard off (a params file's documented override: the guard
+judges a set at the delay it measured, which two hogs raise until it refuses any change, 60.0
+at 13 samples; its judgement is tested elsewhere); a client sets ``k_pf`` 60.0 after about 5 s
+(as ``ros2 param set``) and calls ``/joint_sim/reset`` after about 10 s. The bag is analysed as
+a user would (``ebac_analyze --json``) and checked against what is computed here from the bag's
+own states (read with rosbags): two runs (the start and the reset), the gains of each step as
+the config records say, times from each run's start, and every step metric present equal to
+``step_metrics`` of the run's recorded samples within the bound the analysis states with it.
 """
 
 import contextlib
@@ -30,7 +32,7 @@ pytestmark = pytest.mark.e2e
 RUN_S = 20.0
 CHANGE_AFTER_S = 5.0
 RESET_AFTER_S = 10.0
-NEW_K_PF = 80.0
+NEW_K_PF = 60.0
 
 
 def _analyze(bag):
@@ -50,8 +52,10 @@ def _run_session(env, tmp_path, loop):
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from std_srvs.srv import Trigger
+    unguarded = tmp_path / 'unguarded.yaml'
+    unguarded.write_text('/**/ebac_controller:\n  ros__parameters:\n    stability_guard: false\n')
     plan = plan_session(preset='paper', mode='realtime', duration_s=str(RUN_S), record='true',
-                        output_dir=str(tmp_path / 'bags'), loop=loop)
+                        output_dir=str(tmp_path / 'bags'), loop=loop, params_file=str(unguarded))
     hogs = start_hogs(env)
     session = Session(plan, env, tmp_path)
     context, node = procutil.driver_node(env, 'analysis_client')

@@ -16,6 +16,7 @@ bag, the last at close, and ``/diagnostics``; :mod:`ebac_ros.wire.losses`). Deta
 
 import os
 from pathlib import Path
+import signal
 import sys
 import time
 from typing import Any, Dict, List, Optional, Set
@@ -53,11 +54,11 @@ TAKE_PERIOD_S = 0.005
 TAKE_LIMIT = 20_000
 #: Messages drained from the subscriptions at shutdown (a bound, should a publisher go on).
 SHUTDOWN_DRAIN_LIMIT = 1_000_000
-#: After a signal: the recorded topics must stay quiet this long (s) before the bag closes, as
+#: After a signal: the run's topics must stay quiet this long (s) before the bag closes, as
 #: the loop that got the same Ctrl-C may still send its last samples ...
 SHUTDOWN_QUIET_S = 0.5
-#: ... but no longer than this (s), should a publisher go on.
-SHUTDOWN_TAIL_S = 3.0
+#: ... but no longer than this (s), should a publisher go on; a SIGTERM ends the wait.
+SHUTDOWN_TAIL_S = 1.5
 #: With ``end_with_run``: the topics whose publishers must all have left (after one was seen
 #: on the first): the loop, then the monitor, which ends only once it has answered the loop.
 END_TOPICS = (topics.JOINT_STATES, topics.POLES, topics.DOMINANT)
@@ -345,16 +346,18 @@ class McapRecorder(Node):
 
         A Ctrl-C reaches every process of the group at once, but a busy loop handles it tens of
         ms later than the recorder and publishes meanwhile; DDS still delivers to the readers
-        after the context is down (they live until the node is destroyed). At most
-        SHUTDOWN_TAIL_S, should a publisher go on (a recorder stopped alone).
+        after the context is down (they live until the node is destroyed). Quiet means no
+        message on the run's topics (the loop's and the monitor's); at most SHUTDOWN_TAIL_S,
+        should they go on (a recorder stopped alone), and not after a SIGTERM.
         """
         taken = 0
         started_s = quiet_since_s = time.monotonic()
-        while True:
+        while signal.SIGTERM not in start.signalled:
+            self._run_data_taken = False
             count = self._drain(writer, SHUTDOWN_DRAIN_LIMIT)
             now_s = time.monotonic()
-            if count:
-                taken += count
+            taken += count
+            if self._run_data_taken:
                 quiet_since_s = now_s
             elif now_s - quiet_since_s >= SHUTDOWN_QUIET_S:
                 return taken
@@ -363,6 +366,7 @@ class McapRecorder(Node):
                     f'topics still active {SHUTDOWN_TAIL_S:g} s after the signal: closing')
                 return taken
             time.sleep(TAKE_PERIOD_S)
+        return taken
 
     def _write(self, writer: BagWriter, topic: str, data: bytes, info: Dict[str, Any]) -> None:
         log_time_ns = info.get('received_timestamp') or time.time_ns()
