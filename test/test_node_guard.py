@@ -14,9 +14,10 @@ import time
 
 import control
 from ebac_ros.core import evaluate
+from ebac_ros.nodes import ebac_controller
 from ebac_ros.nodes.qos import CONFIG_QOS
 from ebac_ros.preset import build_controller, build_model, defaults
-from ebac_ros.wire.config import parse_config
+from ebac_ros.wire.config import config_text, ConfigRecord, parse_config
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterEvent
@@ -157,6 +158,29 @@ def test_with_the_guard_off_both_destabilising_sets_are_accepted(guarded):
     # Turning it back on judges the gains in effect: they are unstable, so that is refused.
     back, = services.set_parameters(stability_guard=True)
     assert not back.successful and 'refused by the stability guard' in back.reason
+
+
+def test_a_reset_judges_the_republished_model_only_when_it_changed(guarded, monkeypatch):
+    """
+    joint_sim's ~/reset republishes its model record (stamp 0): the run restarts, not the guard.
+
+    The sampled judgement takes tens of ms on the thread that answers the joint states; run
+    on a reset, it held the joint's last command open loop (a 604 % overshoot in real time).
+    """
+    h, _ = guarded
+    calls = []
+    judge = ebac_controller.guard_finding
+    monkeypatch.setattr(ebac_controller, 'guard_finding',
+                        lambda *args: calls.append(args) or judge(*args))
+    h.sample(1_000_000, 0.004, 0.1)
+    again = ConfigRecord('joint_sim', 1, 0, defaults('joint_sim'))
+    h.model_pub.publish(String(data=config_text(again)))
+    assert h.spin_until(lambda: h.controller._run_reference.pending == 'reset')
+    assert calls == []
+    changed = dict(defaults('joint_sim'), **{'plant.a3': 1.1})
+    h.model_pub.publish(String(data=config_text(ConfigRecord('joint_sim', 2, 0, changed))))
+    assert h.spin_until(lambda: len(calls) == 1)
+    assert h.controller._model_record == changed
 
 
 def test_without_a_model_the_guard_refuses_and_says_why(context):
