@@ -45,6 +45,20 @@ def test_a_restarted_writer_starts_again_and_no_number_is_no_gap():
     assert (gaps.received, gaps.missed, gaps.unchecked) == (8, 1, 1)
 
 
+def test_a_sample_without_its_number_fills_one_of_the_numbers_between():
+    # the executor hands 3 over without message info (unnumbered), then 4 and 7 are taken:
+    # 5 and 6 are lost, 3 is not
+    gaps = SequenceGaps()
+    assert gaps.observe(2) == 0
+    gaps.unnumbered()
+    assert [gaps.observe(n) for n in (4, 7)] == [0, 2]
+    # two unnumbered between 7 and 9 is one more than the numbers there: no gap, not -1
+    gaps.unnumbered()
+    gaps.unnumbered()
+    assert gaps.observe(9) == 0
+    assert (gaps.received, gaps.missed, gaps.unchecked) == (7, 2, 0)
+
+
 def test_samples_of_several_writers_are_unchecked_not_invented_gaps():
     # two writers joined at different times: 3 and 50 interleaved are no gap of 46
     gaps = SequenceGaps()

@@ -38,7 +38,7 @@ from ebac_ros.nodes.params import (check_parameters, ConfigPublisher, merged_val
 from ebac_ros.nodes.qos import (COMMAND_QOS, CONFIG_QOS, CONTROL_INPUT_QOS, DATA_QOS,
                                 DIAGNOSTICS_QOS)
 from ebac_ros.preset import build_controller, build_profile, model_from_record, PARAMETERS
-from ebac_ros.wire import topics
+from ebac_ros.wire import losses, topics
 from ebac_ros.wire.config import config_topic, full_node_name, model_period_s, parse_config
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -169,9 +169,8 @@ class EbacController(TableParameters, Node):
         # starved): not answered, so counted as dropped too. From the writer's sequence numbers
         # of the states the node takes itself (the executor's one comes without them): the last
         # number seen and the states taken since without one.
-        self._lost_states = 0
-        self._last_sequence = 0
-        self._unnumbered = 0
+        #: Joint states lost before the controller took them (the writer's sequence numbers).
+        self._state_gaps = losses.SequenceGaps()
         # The composed loop takes each command back by a call too (send_commands_to).
         self._command_sink: Optional[Callable[[bytes], Any]] = None
         self._feedback_reader = conv.FeedbackReader(self._feedback_joint)
@@ -415,7 +414,7 @@ class EbacController(TableParameters, Node):
         lockstep one sample is in flight at a time, so every sample is answered.
         """
         sub = self._joint_state_sub
-        self._unnumbered += 1                  # the executor's state: no sequence number
+        self._state_gaps.unnumbered()          # the executor's state: no sequence number
         if sub is not None:
             writers = -1
             with sub.handle:
@@ -428,27 +427,10 @@ class EbacController(TableParameters, Node):
                     self._received += 1
                     if writers < 0:
                         writers = sub.get_publisher_count()
-                    self._count_lost(taken[1].get('publication_sequence_number'), writers)
+                    # Lost before this one: never seen, so counted as dropped too.
+                    self._dropped += self._state_gaps.observe(
+                        taken[1].get('publication_sequence_number'), writers)
         self._on_sample(data)
-
-    def _count_lost(self, sequence: Any, writers: int) -> None:
-        """
-        Count the states lost before this one (numbered ``sequence``) as lost and dropped.
-
-        Only with one writer (several number their samples each from 1); the states taken
-        without a number since the last numbered one fill that many of the numbers between.
-        """
-        last, unnumbered = self._last_sequence, self._unnumbered
-        self._unnumbered = 0
-        if writers != 1 or not isinstance(sequence, int) or sequence <= 0:
-            self._last_sequence = 0
-            return
-        self._last_sequence = sequence
-        if last > 0 and sequence > last:
-            lost = sequence - last - 1 - unnumbered
-            if lost > 0:
-                self._lost_states += lost
-                self._dropped += lost
 
     def _read_sample(self, config: ControllerConfig, reader: Any, data: bytes) -> Any:
         """
@@ -734,7 +716,7 @@ class EbacController(TableParameters, Node):
             KeyValue(key='too_old_states', value=str(self._too_old)),
             KeyValue(key='flooded_states', value=str(self._flooded)),
             KeyValue(key='received_states', value=str(self._received)),
-            KeyValue(key='lost_states', value=str(self._lost_states)),
+            KeyValue(key='lost_states', value=str(self._state_gaps.missed)),
             KeyValue(key='loop_topics', value=' '.join(self._loop_topics)),
             KeyValue(key='second_publishers', value=self._foreign_writers or 'none'),
             KeyValue(key='state_ages', value='judged' if self._ages_ok else

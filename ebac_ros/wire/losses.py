@@ -33,13 +33,24 @@ class SequenceGaps:
     count still covers them).
     """
 
-    __slots__ = ('_last', 'received', 'missed', 'unchecked')
+    __slots__ = ('_last', '_between', 'received', 'missed', 'unchecked')
 
     def __init__(self) -> None:
         self._last = 0          # the last number taken from the one writer; 0 = none yet
+        self._between = 0       # samples taken without their number since that one
         self.received = 0
         self.missed = 0
         self.unchecked = 0
+
+    def unnumbered(self) -> None:
+        """
+        Take one sample of the one writer whose number is not known.
+
+        An executor hands its message over without the message info: it is one of the
+        numbers between the last one taken and the next, so it fills one of them.
+        """
+        self.received += 1
+        self._between += 1
 
     def observe(self, sequence: Any, writers: int = 1) -> int:
         """
@@ -51,6 +62,7 @@ class SequenceGaps:
         the last (a restarted writer numbers from 1 again).
         """
         self.received += 1
+        between, self._between = self._between, 0
         if writers != 1 or not isinstance(sequence, int) or sequence <= 0:
             self.unchecked += 1
             self._last = 0
@@ -58,7 +70,7 @@ class SequenceGaps:
         last, self._last = self._last, sequence
         if last <= 0 or sequence <= last:
             return 0
-        gap = sequence - last - 1
+        gap = max(0, sequence - last - 1 - between)
         self.missed += gap
         return gap
 
