@@ -5,11 +5,13 @@ The parameter tables of the nodes outside the preset: the recorder and the MuJoC
 holds the loop's nodes) lives here so that ``mujoco_joint``, the independent oracle, declares its
 parameters without importing ``ebac_ros.core``; the launch's params check
 (:func:`ebac_ros.preset.check_params_files`) checks these nodes' blocks by the same tables the
-nodes declare from. No ROS, numpy or core import here.
+nodes declare from. No ROS, numpy or core import here (``ebac_ros.wire`` is ROS-free).
 """
 
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, Optional, Sequence
+
+from ebac_ros.wire import qos as wire_qos, topics
 
 
 @dataclass(frozen=True)
@@ -61,10 +63,16 @@ MUJOCO_JOINT: Dict[str, ParamSpec] = {
                                     "without the sample's command (s); time holds", 1e-3, 60.0),
 }
 
-#: mcap_recorder's parameters (nodes/mcap_recorder.py); ``topics`` defaults to the package's
-#: topics there (the contract table), ``cpus`` is checked by the node as a CPU list.
+#: The package's topics (the contract table, wire.qos.TOPIC_QOS, and /parameter_events),
+#: relative to the recorder's namespace (or to each of its ``namespaces``); /diagnostics,
+#: /clock and /parameter_events stay global.
+RECORDED_TOPICS = [topics.relative(topic)
+                   for topic in (*wire_qos.TOPIC_QOS, topics.PARAMETER_EVENTS)]
+
+#: mcap_recorder's parameters (nodes/mcap_recorder.py); ``cpus`` is checked by the node as a
+#: CPU list.
 MCAP_RECORDER: Dict[str, ParamSpec] = {
-    'topics': ParamSpec(['/joint_states'], 'topics to record (subscribed when they appear in '
+    'topics': ParamSpec(RECORDED_TOPICS, 'topics to record (subscribed when they appear in '
                         'the graph)', read_only=True),
     'namespaces': ParamSpec([''], 'relative topics are recorded in each of these namespaces '
                             "([''] = the recorder's own), e.g. [/arm1, /arm2]: one bag of "

@@ -159,3 +159,11 @@ def test_a_record_made_in_two_parts_is_the_yaml_of_the_whole_record(stamp_ns):
     assert config_text(record) == whole
     assert parse_config(whole) == ConfigRecord('/ns/ebac_controller', 7, stamp_ns,
                                                yaml.safe_load(whole)['parameters'])
+
+
+def test_the_recorders_default_topics_are_every_topic_of_the_qos_contract():
+    # param_tables states the default without ROS; the nodes' QoS table is the same topics
+    from ebac_ros.nodes.qos import TOPIC_QOS
+    from ebac_ros.param_tables import MCAP_RECORDER
+    from ebac_ros.wire import topics
+    assert MCAP_RECORDER['topics'].default == [topics.relative(t) for t in TOPIC_QOS]

@@ -29,7 +29,7 @@ from ebac_ros.nodes import start
 from ebac_ros.nodes.entry import quiet_logger, run_node, shutdown_safe, status_name
 from ebac_ros.nodes.message_types import message_class
 from ebac_ros.nodes.params import declare_from_table, descriptor_for
-from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, LOSSES_QOS, recording_qos, TOPIC_QOS
+from ebac_ros.nodes.qos import DIAGNOSTICS_QOS, LOSSES_QOS, recording_qos
 from ebac_ros.param_tables import MCAP_RECORDER
 from ebac_ros.wire import cdr, topics
 from ebac_ros.wire.losses import (losses_text, losses_topic, LossRecord, SequenceGaps,
@@ -46,7 +46,7 @@ from std_msgs.msg import String
 
 #: The package's topics (contract table), relative to the recorder's namespace (or to each of
 #: its ``namespaces``), and the global /parameter_events, /diagnostics and /clock.
-DEFAULT_TOPICS = [topics.relative(topic) for topic in TOPIC_QOS]
+DEFAULT_TOPICS = MCAP_RECORDER['topics'].default
 
 #: Wall time between two takes of what is queued on the recorded topics.
 TAKE_PERIOD_S = 0.005
@@ -73,10 +73,9 @@ class McapRecorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('mcap_recorder', **kwargs)
-        # Its table (param_tables, which the launch's params check reads too); the topics
-        # default to the package's, cpus below with its own hint.
-        declare_from_table(self, {n: spec for n, spec in MCAP_RECORDER.items() if n != 'cpus'},
-                           overrides={'topics': DEFAULT_TOPICS})
+        # Its table (param_tables, which the launch's params check reads too); cpus below with
+        # its own hint.
+        declare_from_table(self, {n: spec for n, spec in MCAP_RECORDER.items() if n != 'cpus'})
         try:
             self.declare_parameter('cpus', '', descriptor_for('cpus', MCAP_RECORDER['cpus']))
         except InvalidParameterTypeException:
