@@ -4,7 +4,8 @@ joint_sim in real time at 1 kHz with the controller and the monitor, for about 3
 For the composed loop (``ebac_loop``, the launch file's default) and for the nodes as separate
 processes: what must hold on any machine, loaded or not: the joint keeps sim time on wall time
 (samples published + skipped = wall time / period), no command is rejected, the stamps span the
-duration, and the listener got the controller's records. The rate and the share of commands in
+duration, and every sample was answered or dropped by the controller, as the records the listener
+took or counted as missed say. The rate and the share of commands in
 time are printed; they are benchmark figures (benchmarks/bench_loop.py, bench_realtime.py,
 against baselines measured in the same run), not thresholds here: on a loaded machine they move
 with the load (issue 18).
@@ -17,8 +18,8 @@ import sys
 import time
 
 from ebac_ros.nodes import conversions as conv
-from ebac_ros.nodes.executor import make_executor
 from ebac_ros.nodes.qos import DATA_QOS
+from ebac_ros.wire.losses import SequenceGaps
 import numpy as np
 import procutil
 import pytest
@@ -52,18 +53,44 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
     context, node = procutil.driver_node(env, 'rt_listener')
     received = []
     joint_stamps = []
+    # What this listener itself missed (its queue overflows when the test process is starved):
+    # counted from the writers' sequence numbers, the records before its first one included.
+    state_gaps, joint_gaps = SequenceGaps(), SequenceGaps()
+    before_first = {}
 
-    def on_state(data):
+    def count(gaps, topic, info):
+        sequence = info.get('publication_sequence_number')
+        if topic not in before_first and isinstance(sequence, int):
+            before_first[topic] = sequence - 1
+        gaps.observe(sequence)
+
+    def on_state(data, info):
         received.append((time.time_ns(), conv.cdr_stamp_ns(data), conv.state_dropped(data)))
+        count(state_gaps, 'state', info)
 
+    def on_joint_state(data, info):
+        joint_stamps.append(conv.cdr_stamp_ns(data))
+        count(joint_gaps, 'joint', info)
+
+    # Taken here with their message info, not by an executor (the events executor gives a
+    # callback none, the single-threaded one takes too slowly beside two hogs).
     state_sub = node.create_subscription(JointState, '/ebac_controller/state', on_state,
                                          DATA_QOS, raw=True)
     # Also on /joint_states, so that joint_sim waits for this node too.
-    node.create_subscription(JointState, '/joint_states',
-                             lambda data: joint_stamps.append(conv.cdr_stamp_ns(data)),
-                             DATA_QOS, raw=True)
-    executor = make_executor(context)
-    executor.add_node(node)
+    joint_sub = node.create_subscription(JointState, '/joint_states', on_joint_state, DATA_QOS,
+                                         raw=True)
+
+    def take_for(wall_s):
+        end = time.monotonic() + wall_s
+        while True:
+            for sub in (state_sub, joint_sub):
+                with sub.handle:
+                    while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        sub.callback(*taken)
+            if time.monotonic() >= end:
+                return
+            time.sleep(0.002)
+
     procs = []
     try:
         loop_params = ('clock_mode:=realtime', f'duration_s:={DURATION_S}',
@@ -75,7 +102,7 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
             # joint_sim waits for its subscribers only; be connected to the controller first.
             end = time.monotonic() + 60.0
             while state_sub.get_publisher_count() < 1 and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
+                take_for(0.05)
             assert state_sub.get_publisher_count() >= 1, 'no controller'
         if loop == 'composed':
             loop_params += COMPOSED_PARAMS
@@ -85,15 +112,13 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
         procs.append(sim)
         end = time.monotonic() + 60.0
         while sim.poll() is None and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+            take_for(0.05)
         assert sim.poll() == 0, 'joint_sim did not finish in time'
         _, err = sim.communicate(timeout=10.0)
-        for _ in range(10):
-            executor.spin_once(timeout_sec=0.05)
+        take_for(0.5)
     finally:
         for proc in reversed(procs):
             procutil.stop_process(proc)
-        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
@@ -113,7 +138,12 @@ def test_real_time_at_1khz_keeps_up(ros_env, monkeypatch, loop):
     # The joint keeps sim time on wall time: samples published + skipped = wall time / period.
     assert abs((samples + skipped) / (wall_s * 1000.0) - 1.0) < 0.01
     assert abs((stamps[-1] - stamps[0]) - DURATION_S) < 0.05 * DURATION_S
+    heard = len(received) + state_gaps.missed + before_first.get('state', 0)
+    heard_joint = len(joint_stamps) + joint_gaps.missed + before_first.get('joint', 0)
+    print(f'the listener missed {state_gaps.missed} controller records and '
+          f'{joint_gaps.missed} joint states')
     # Every sample the controller had was answered or counted as dropped (a newer one was
-    # there); the listener heard them all.
-    assert len(received) + dropped >= 0.95 * samples
-    assert len(joint_stamps) >= 0.95 * samples
+    # there), as the records the listener heard or counted say; the 5 % are the last samples,
+    # published after the last record it took.
+    assert heard + dropped >= 0.95 * samples
+    assert heard_joint >= 0.95 * samples
