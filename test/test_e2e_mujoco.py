@@ -19,7 +19,7 @@ import re
 import subprocess
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ebac_ros.core import simulate_sampled
 from ebac_ros.mujoco_plant import default_mjcf_path
 from ebac_ros.nodes import conversions as conv
@@ -202,6 +202,10 @@ def test_real_time_at_1khz_holds_the_last_finite_command(ros_env, tmp_path):
             pub.publish(Float64MultiArray(data=sends[len(states)]))
 
     node.create_subscription(JointState, '/joint_states', on_state, 1000)
+    reports = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
+        {kv.key: kv.value for kv in s.values} | {'': s.message, 'level': s.level}
+        for s in msg.status if s.name == 'mujoco_joint: MuJoCo joint'), 100)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     log = tmp_path / 'plant.log'
@@ -219,6 +223,8 @@ def test_real_time_at_1khz_holds_the_last_finite_command(ros_env, tmp_path):
             samples, dropped, skipped = (int(g) for g in done.groups())
             # what is still in flight to this probe on a busy host (reliable: it comes)
             procutil.spin_until(executor, lambda: len(states) + skipped >= samples, 10.0)
+            procutil.spin_until(executor, lambda: any(
+                r[''].startswith('done: ') for r in reports), 10.0)
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -234,3 +240,11 @@ def test_real_time_at_1khz_holds_the_last_finite_command(ros_env, tmp_path):
     # were dropped, the last finite command held (ros2_control's hold, command_timeout_s 0).
     assert {s[2][0] for s in states[350:]} == {0.2}
     assert states[-1][3][1] > 0.01                 # the link turned under the held torque
+    # /diagnostics says the same: the two dropped commands (WARN in the report after them),
+    # and at the end the counts of the log line.
+    last = next(r for r in reports if r[''].startswith('done: '))
+    assert last[''] == re.search(r'done: [^\n]*stalls', text).group(0)
+    assert (int(last['samples']), int(last['dropped_commands']), int(last['skipped_samples'])) \
+        == (samples, dropped, skipped)
+    assert any(r['level'] == DiagnosticStatus.WARN and 'dropped commands' in r['']
+               for r in reports), reports

@@ -8,8 +8,9 @@ the MJCF on ``joint_states`` in its own order (angles from the world), ``data[i]
 is dropped and the last one held (forever unless ``command_timeout_s`` > 0, as ros2_control).
 Relative names: remap them or push the node into a namespace. Real time: a deadline loop, wall
 stamps. Lockstep: sample k at sim time k * period_s with ``/clock``, advanced only by its
-command (exact, repeatable). Its latched ``~/config`` carries the model its MJCF describes
-(:func:`ebac_ros.mujoco_plant.describe_flexible_joint`), for ``model_node:=mujoco_joint``.
+command (exact, repeatable). Its counts go on ``/diagnostics``, its latched ``~/config`` carries
+the model its MJCF describes (:func:`ebac_ros.mujoco_plant.describe_flexible_joint`), for
+``model_node:=mujoco_joint``.
 The dynamics are MuJoCo's alone: nothing of ``ebac_ros.core`` is imported (an oracle).
 """
 
@@ -18,13 +19,15 @@ import sys
 import time
 from typing import Any, Dict, List, Optional, Tuple
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.mujoco_plant import (default_mjcf_path, describe_flexible_joint, MujocoJoint,
                                    MujocoModelError)
-from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, CONFIG_QOS, DATA_QOS
+from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS
 from ebac_ros.param_tables import MUJOCO_JOINT
 from ebac_ros.wire.config import config_text, ConfigRecord
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -34,6 +37,8 @@ from std_msgs.msg import Float64MultiArray, String
 
 NODE_NAME = 'mujoco_joint'
 WAIT_LOG_PERIOD_S = 5.0
+#: /diagnostics once a second (wall time), as diagnostic_updater publishes.
+DIAGNOSTICS_PERIOD_S = 1.0
 NS_PER_S = 1_000_000_000
 
 #: The node's parameters (the launch's params check reads the same table).
@@ -93,6 +98,12 @@ class MujocoJointNode(Node):
         self._skipped = 0
         self._stalls = 0
         self._next_clock_ns = 0
+        self._reported = (0, 0, 0, 0)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      DIAGNOSTICS_QOS)
+        self._diagnostics_timer = self.create_timer(
+            DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer,
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._msg = JointState()
         self._msg.name = list(self._plant.names)
         self.get_logger().info(
@@ -138,6 +149,41 @@ class MujocoJointNode(Node):
             return
         self._command = data
         self._command_time_s = time.monotonic()
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _on_diagnostics_timer(self) -> None:
+        self._publish_diagnostic()
+
+    def _publish_diagnostic(self, message: str = '') -> None:
+        """
+        Publish the joint's counts on /diagnostics: WARN while one grew since the last report.
+
+        Named as diagnostic_updater names a status (``<node>: MuJoCo joint``, the node with its
+        namespace, so that two arms' joints do not report under one name).
+        """
+        counts = (self._dropped, self._unsolicited, self._skipped, self._stalls)
+        grew = [name for name, now, before in zip(
+            ('dropped commands', 'unsolicited commands', 'samples skipped (late)', 'stalls'),
+            counts, self._reported) if now > before]
+        self._reported = counts
+        level = DiagnosticStatus.WARN if grew else DiagnosticStatus.OK
+        name = self.get_fully_qualified_name().lstrip('/')
+        age_s = time.monotonic() - self._command_time_s
+        status = DiagnosticStatus(
+            level=level, name=f'{name}: MuJoCo joint', hardware_id=f'ebac_ros/{name}',
+            message=message or ('more ' + ', '.join(grew) if grew else 'running'))
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in (
+            ('clock_mode', self._values['clock_mode']),
+            ('samples', self._plant.step_index),
+            ('sim_time_s', f'{self._plant.step_index * self._plant.period_s:.6f}'),
+            ('dropped_commands', self._dropped),
+            ('unsolicited_commands', self._unsolicited),
+            ('skipped_samples', self._skipped),
+            ('stalls', self._stalls),
+            ('command_age_ms', f'{age_s * 1e3:.3f}' if math.isfinite(age_s) else 'inf'))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
 
     # -- samples ---------------------------------------------------------------------------
     def _publish_sample(self, stamp_ns: int) -> None:
@@ -197,14 +243,17 @@ class MujocoJointNode(Node):
                 self._run_lockstep(executor)
             else:
                 self._run_realtime(executor)
-            # Let reliable readers take the last samples before the process exits.
+            self._publish_diagnostic(self._done_text())
+            # Let reliable readers take the last samples (and that report) before the exit.
             end_s = time.monotonic() + 0.5
             while rclpy.ok(context=self.context) and time.monotonic() < end_s:
                 executor.spin_once(timeout_sec=0.02)
         finally:
             executor.remove_node(self)
-            self.get_logger().info(
-                f'done: {self._plant.step_index} samples, {self._dropped} dropped commands, '
+            self.get_logger().info(self._done_text())
+
+    def _done_text(self) -> str:
+        return (f'done: {self._plant.step_index} samples, {self._dropped} dropped commands, '
                 f'{self._unsolicited} unsolicited, {self._skipped} samples skipped (late), '
                 f'{self._stalls} stalls')
 
