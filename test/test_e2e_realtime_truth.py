@@ -37,15 +37,13 @@ REPO = Path(__file__).resolve().parent.parent
 RUN_S = 6.0
 HOGS = 2
 PLANT = Path(__file__).resolve().parent / 'jsb_plant.py'
-#: The longest hold of a command by the test's hardware stand-in (its own lateness) with which
-#: its step is still compared with lockstep.
+#: The longest hold of a command (the hardware stand-in's own lateness, or the loop's answers
+#: that far apart) with which a real-time step is still compared with lockstep: the issue's
+#: 5 ms of state age, about 5 periods.
 KEPT_TIME_HOLD_SAMPLES = 5
 #: The rise of the restarted step (the lockstep rise time is 0.14 s): where a held command
 #: makes the overshoot.
 RISE_WINDOW_S = 0.3
-#: The longest hold of a command, as a share of the lockstep rise time, with which a real-time
-#: step is still compared with lockstep.
-HOLD_RISE_SHARE = 0.1
 
 
 def start_hogs(env, count=HOGS):
@@ -54,17 +52,13 @@ def start_hogs(env, count=HOGS):
     return [procutil.start_process([sys.executable, '-c', code], env) for _ in range(count)]
 
 
-def _lockstep_metrics(preset='paper'):
+def _lockstep_overshoot(preset='paper'):
     values = load_preset(preset)
     model = build_model(values['joint_sim'])
     params = build_controller(values['ebac_controller'])
     run = simulate_sampled(model, params, t_end_s=RUN_S, dt_s=0.001,
                            profile=build_profile(values['ebac_controller']))
-    return step_metrics(run.t, run.y, 0.0)
-
-
-def _lockstep_overshoot(preset='paper'):
-    return _lockstep_metrics(preset).overshoot_pct
+    return step_metrics(run.t, run.y, 0.0).overshoot_pct
 
 
 def _records(topics):
@@ -266,18 +260,20 @@ def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tm
     # The longest a command was held while the step rose: the time between two answers (the
     # first answer's period spans the reset itself, with the joint at rest on a zero command).
     rising = np.nonzero(second & (t_s <= t_s[restart[0]] + RISE_WINDOW_S))[0][1:]
-    held_ms = float(rec['periodicity_s'][rising].max()) * 1e3
-    lockstep = _lockstep_metrics()
+    periods_s = rec['periodicity_s'][rising]
+    # no second answer within the window: held for all of it
+    held_ms = float(periods_s.max() if periods_s.size else RISE_WINDOW_S) * 1e3
+    period_ms = float(load_preset('paper')['joint_sim']['period_s']) * 1e3
     print(f'\nafter the reset: overshoot {metrics.overshoot_pct:.4f} %, rise '
           f'{metrics.rise_time_s:.4f} s, longest hold {held_ms:.1f} ms')
     assert abs(rec['y'][second][-1] - 1.0) < 0.05
-    if held_ms <= HOLD_RISE_SHARE * lockstep.rise_time_s * 1e3:
-        # No command held over a tenth of the rise: the restarted step is the lockstep step.
-        assert abs(metrics.overshoot_pct - lockstep.overshoot_pct) <= 1.0
+    if held_ms <= KEPT_TIME_HOLD_SAMPLES * period_ms:
+        # The loop kept its time: the restarted step is the lockstep step.
+        assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
         return
     # The host starved the loop (four processes and two hogs on two cores held commands for
-    # tens of ms; beside two more hogs overshoots of 24-626 % were seen): no figure of the
-    # method, but the analysis must say what that loop did.
+    # 8-40 ms; an 18 ms hold once made 100 % overshoot, 24 ms another time none): no figure of
+    # the method, but the analysis must say what that loop did.
     from ebac_ros.tools.analysis.analyzer import analyze_bag
     runs = [s for s in analyze_bag(_bag_of(tmp_path / 'bags')).segments if s.run == 1]
     assert runs, 'the analysis found no second run'
