@@ -12,10 +12,10 @@ spring), so the MJCF can publish its own model record (``plant.*``, ``drive.*``)
 
 from dataclasses import dataclass
 import math
-import os
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from ebac_ros.paths import config_dir
 import mujoco
 import numpy as np
 
@@ -33,14 +33,7 @@ class MujocoModelError(ValueError):
 
 def default_mjcf_path() -> Path:
     """Return the shipped MJCF: the source tree's config/mujoco or the installed share folder."""
-    here = Path(__file__).resolve().parent.parent / 'config' / 'mujoco' / DEFAULT_MJCF
-    if here.is_file():
-        return here
-    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
-        candidate = Path(prefix) / 'share' / 'ebac_ros' / 'config' / 'mujoco' / DEFAULT_MJCF
-        if candidate.is_file():
-            return candidate
-    return here
+    return config_dir() / 'mujoco' / DEFAULT_MJCF
 
 
 def _round(value: float) -> float:

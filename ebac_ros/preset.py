@@ -9,7 +9,6 @@ same core objects from the same values. No ROS import here.
 
 from dataclasses import replace
 import math
-import os
 from pathlib import Path
 import re
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -18,6 +17,7 @@ from ebac_ros.core import Drive, EbacParams, FlexibleJointPlant, LoopModel, Step
 from ebac_ros.core.errors import EbacValueError
 from ebac_ros.cpus import cpu_list_reason
 from ebac_ros.param_tables import OTHER_PARAMETERS, ParamSpec
+from ebac_ros.paths import config_dir
 import yaml
 
 INF = math.inf
@@ -204,18 +204,6 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
 def defaults(node: str) -> Dict[str, Any]:
     """Return the embedded default parameters (the paper preset) of ``node``."""
     return {name: spec.default for name, spec in PARAMETERS[node].items()}
-
-
-def config_dir() -> Path:
-    """Return the folder of the preset files (source tree, or the installed share folder)."""
-    here = Path(__file__).resolve().parent.parent / 'config'
-    if here.is_dir():
-        return here
-    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
-        candidate = Path(prefix) / 'share' / 'ebac_ros' / 'config'
-        if candidate.is_dir():
-            return candidate
-    return here
 
 
 def preset_file(name_or_path: str) -> Path:

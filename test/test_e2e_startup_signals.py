@@ -24,7 +24,8 @@ import pytest
 
 pytestmark = pytest.mark.e2e
 
-NODES = ('dpm_monitor', 'ebac_controller', 'mcap_recorder', 'joint_sim', 'ebac_loop')
+NODES = ('dpm_monitor', 'ebac_controller', 'mcap_recorder', 'joint_sim', 'ebac_loop',
+         'mujoco_joint')
 DELAYS_S = {'blocked': (0.0, 0.05, 0.15, 0.4, 0.8, 1.5), 'plain': (0.0, 0.25, 0.6)}
 EXIT_WAIT_S = 30.0
 IMPORT_WAIT_S = 60.0

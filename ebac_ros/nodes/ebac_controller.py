@@ -167,9 +167,7 @@ class EbacController(TableParameters, Node):
             CONTROL_INPUT_QOS, raw=True)
         # States lost before this node took them (its queue overflowed while the process was
         # starved): not answered, so counted as dropped too. From the writer's sequence numbers
-        # of the states the node takes itself (the executor's one comes without them): the last
-        # number seen and the states taken since without one.
-        #: Joint states lost before the controller took them (the writer's sequence numbers).
+        # of the states the node takes itself (the executor's one comes without them).
         self._state_gaps = losses.SequenceGaps()
         # The composed loop takes each command back by a call too (send_commands_to).
         self._command_sink: Optional[Callable[[bytes], Any]] = None

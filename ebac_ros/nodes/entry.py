@@ -14,10 +14,10 @@ ignored, since Python's finalization would reset them to their default, fatal ac
 import os
 import signal
 import sys
-from typing import Any, Callable, List, Optional, Sequence, TypeVar, Union
+from typing import Any, Callable, List, Optional, Sequence, Tuple, Type, TypeVar, Union
 
-from ebac_ros.core.errors import EbacError
 from ebac_ros.nodes import start
+from ebac_ros.paths import config_dir
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
@@ -43,7 +43,6 @@ def configure_middleware() -> None:
     a lockstep loop the sample in flight is the last one sent, so only the next heartbeat
     reveals its loss, and the loop waits that long.
     """
-    from ebac_ros.preset import config_dir
     profile = config_dir() / 'fastdds.xml'
     if profile.is_file():
         os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
@@ -105,15 +104,20 @@ def quiet_logger(node: Node) -> Any:
 
 def run_node(name: str, build: Callable[[], Union[NodeT, Sequence[Node]]],
              run: Optional[Callable[[Any], None]] = None,
-             args: Optional[List[str]] = None) -> int:
+             args: Optional[List[str]] = None,
+             refusals: Optional[Tuple[Type[Exception], ...]] = None) -> int:
     """
     Build a node (or the nodes of one process), run until the context shuts down, destroy.
 
     ``run`` gets what ``build`` returned and defaults to
-    :func:`ebac_ros.nodes.executor.spin`. A node that raises :class:`EbacError` while it is
-    built (bad parameters) exits with code 2 and its reason on stderr; SIGINT, SIGTERM or a run
-    that ends by itself exit with code 0. Returns the exit code.
+    :func:`ebac_ros.nodes.executor.spin`. A node that raises one of ``refusals`` (default
+    :class:`~ebac_ros.core.errors.EbacError`: bad parameters) exits with code 2 and its reason
+    on stderr; SIGINT, SIGTERM or a run that ends by itself exit with code 0. Returns the exit
+    code. A node that must not import ``ebac_ros.core`` (mujoco_joint) passes its own.
     """
+    if refusals is None:
+        from ebac_ros.core.errors import EbacError
+        refusals = (EbacError,)
     install_quiet_signal_handlers()
     if _signalled:
         # A signal while the node's modules were imported (start.py): end before starting.
@@ -136,7 +140,7 @@ def run_node(name: str, build: Callable[[], Union[NodeT, Sequence[Node]]],
             run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except EbacError as err:
+    except refusals as err:
         print(f'{name}: {err}', file=sys.stderr)
         code = BAD_PARAMETERS_EXIT
     except Exception:

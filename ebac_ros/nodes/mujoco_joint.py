@@ -22,13 +22,14 @@ from typing import Any, Dict, List, Optional, Tuple
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ebac_ros.mujoco_plant import (default_mjcf_path, describe_flexible_joint, MujocoJoint,
                                    MujocoModelError)
+from ebac_ros.nodes.entry import quiet_logger, run_node
 from ebac_ros.nodes.qos import CLOCK_QOS, COMMAND_QOS, CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS
 from ebac_ros.param_tables import MUJOCO_JOINT
 from ebac_ros.wire.config import config_text, ConfigRecord
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -243,14 +244,15 @@ class MujocoJointNode(Node):
                 self._run_lockstep(executor)
             else:
                 self._run_realtime(executor)
-            self._publish_diagnostic(self._done_text())
+            if rclpy.ok(context=self.context):      # not after a signal shut the context
+                self._publish_diagnostic(self._done_text())
             # Let reliable readers take the last samples (and that report) before the exit.
             end_s = time.monotonic() + 0.5
             while rclpy.ok(context=self.context) and time.monotonic() < end_s:
                 executor.spin_once(timeout_sec=0.02)
         finally:
             executor.remove_node(self)
-            self.get_logger().info(self._done_text())
+            quiet_logger(self).info(self._done_text())     # also after a signal
 
     def _done_text(self) -> str:
         return (f'done: {self._plant.step_index} samples, {self._dropped} dropped commands, '
@@ -303,22 +305,8 @@ class MujocoJointNode(Node):
 
 def main(args: Optional[List[str]] = None) -> int:
     """Run the node; exit code 0 when the run ends (duration or a signal), 2 on a bad MJCF."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = MujocoJointNode()
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except MujocoModelError as err:
-        print(f'{NODE_NAME}: {err}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(NODE_NAME, MujocoJointNode, MujocoJointNode.run, args,
+                    refusals=(MujocoModelError,))
 
 
 if __name__ == '__main__':

@@ -23,7 +23,7 @@ from typing import Any, Iterator, List, Optional, Sequence
 #: The node executables that end through :func:`ebac_ros.nodes.entry.run_node` (mcap_player,
 #: a tool that stops on ``KeyboardInterrupt``, keeps Python's handler).
 NODE_PROGRAMS = frozenset(('joint_sim', 'ebac_controller', 'ebac_loop', 'dpm_monitor',
-                           'mcap_recorder'))
+                           'mcap_recorder', 'mujoco_joint'))
 
 #: The signals noted so far in this process (SIGINT, SIGTERM), in order.
 signalled: List[int] = []
