@@ -332,12 +332,15 @@ class MessageBatch:
     The messages of one chunk (or of a run of unchunked message records), in file order.
 
     ``messages`` holds (topic, log_time_ns, data); ``offset`` is the number of file bytes read
-    so far and ``size`` the file size, for progress reports.
+    so far and ``size`` the file size, for progress reports; ``publish_ns`` the publish time of
+    each message (the writer's source timestamp where the recorder stored one, else its log
+    time), in the same order.
     """
 
     messages: List[Tuple[str, int, bytes]]
     offset: int
     size: int
+    publish_ns: List[int] = field(default_factory=list)
 
 
 #: Unchunked message records handed out per batch by :func:`iter_batches`.
@@ -357,4 +360,4 @@ def iter_batches(path: PathLike, topics: Optional[Iterable[str]] = None,
     channels = stream.channels
     for messages in stream:
         yield MessageBatch([(channels[m[0]].topic, m[2], m[4]) for m in messages],
-                           stream.offset, stream.size)
+                           stream.offset, stream.size, [m[3] for m in messages])

@@ -436,7 +436,7 @@ class BagAnalyzer:
             for batch in iter_batches(file, tuple(self._bag_names), integrity):
                 if self.check.stride == 1 and integrity.expected_counts is not None:
                     self._set_stride(integrity.expected_counts)
-                self._batch(self._in_root_names(batch.messages))
+                self._batch(self._in_root_names(batch.messages), batch.publish_ns)
                 progress.update(done_bytes + batch.offset, self.out.size_bytes,
                                 self.out.messages_read)
             done_bytes += size
@@ -463,7 +463,8 @@ class BagAnalyzer:
         if limit > 0 and total > limit:
             self.check.stride = int(math.ceil(total / limit))
 
-    def _batch(self, messages: List[Tuple[str, int, bytes]]) -> None:
+    def _batch(self, messages: List[Tuple[str, int, bytes]],
+               publish_ns: Optional[List[int]] = None) -> None:
         """
         Take one chunk: its configurations first, then the data of the chunk before.
 
@@ -474,7 +475,7 @@ class BagAnalyzer:
         self.out.messages_read += len(messages)
         data = []
         configs = []
-        for message in messages:
+        for index, message in enumerate(messages):
             topic = message[0]
             self.out.counts[topic] = self.out.counts.get(topic, 0) + 1
             if topic == topics.DIAGNOSTICS:
@@ -482,7 +483,7 @@ class BagAnalyzer:
             elif topic in self.config_topics:
                 configs.append(message)
                 if self.config_topics[topic] == self.config.model_node:
-                    self._reset_marker(message)
+                    self._reset_marker(message, publish_ns[index] if publish_ns else None)
             elif topic in LOSS_TOPICS:
                 self._on_losses(topic, message[2])
             else:
@@ -495,7 +496,8 @@ class BagAnalyzer:
         self._release(*self._held)
         self._held = (data, states)
 
-    def _reset_marker(self, message: Tuple[str, int, bytes]) -> None:
+    def _reset_marker(self, message: Tuple[str, int, bytes],
+                      publish_ns: Optional[int] = None) -> None:
         """Take joint_sim's config after a reset (a later sequence with stamp_ns 0)."""
         try:
             record = parse_config(message[2])
@@ -505,7 +507,7 @@ class BagAnalyzer:
         if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
             if self.runs.runs:
                 self.coverage.marker(message[1])
-            self.runs.marker(message[1])
+            self.runs.marker(message[1], publish_ns)
 
     def _decode_states(self, items: List[Tuple[str, int, bytes]]
                        ) -> Optional[Dict[str, np.ndarray]]:

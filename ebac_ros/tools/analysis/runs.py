@@ -6,7 +6,10 @@ A run starts at the bag's first controller state, where the sample stamps go bac
 reset that leaves the stamps going on (real time, wall clock): joint_sim publishes its
 ``/joint_sim/config`` again with ``stamp_ns: 0`` before the run's first sample, so the first
 controller state logged after that record starts the run (with sim-time stamps the record only
-names the reason: a late state of the old run can be logged after it). A stamp that goes back
+names the reason: a late state of the old run can be logged after it). With wall-clock stamps
+a late state of the old run is told by its stamp: before the record's publish time (the
+writer's source timestamp, joint_sim's clock, which stamps the samples), where the bag has
+one (a publish time equal to the log time is none: the old rule then). A stamp that goes back
 elsewhere is out of order (dropped, counted). A configuration record belongs to the run in
 whose log-time span it was recorded; times are from the run's start (:attr:`RunInfo.origin_ns`).
 """
@@ -65,13 +68,23 @@ class RunTracker:
     def __init__(self) -> None:
         self.runs: List[RunInfo] = []
         self._markers: List[int] = []
+        #: Each marker's publish time, where it differs from its log time (else None).
+        self._published: List[Optional[int]] = []
         self._last_stamp: Optional[int] = None
         self.out_of_order = 0
 
-    def marker(self, log_ns: int) -> None:
+    def marker(self, log_ns: int, publish_ns: Optional[int] = None) -> None:
         """Take a joint_sim config record with stamp 0 (a reset) logged at ``log_ns``."""
         if self.runs:
             self._markers.append(int(log_ns))
+            self._published.append(int(publish_ns) if publish_ns is not None
+                                   and int(publish_ns) != int(log_ns) else None)
+
+    def _drop_markers(self, log_ns: int) -> None:
+        """Forget the markers logged up to ``log_ns`` (their run has started)."""
+        kept = [i for i, m in enumerate(self._markers) if m > log_ns]
+        self._markers = [self._markers[i] for i in kept]
+        self._published = [self._published[i] for i in kept]
 
     def run_at_log(self, log_ns: Optional[int]) -> int:
         """Return the run whose log-time span holds ``log_ns`` (0 before the first)."""
@@ -112,10 +125,11 @@ class RunTracker:
                     continue
                 self._start('stamps restart' if pending is None else 'reset',
                             log if pending is None else pending, s)
-                self._markers = [m for m in self._markers if m > log]
-            elif pending is not None and s >= WALL_CLOCK_NS:
+                self._drop_markers(log)
+            elif pending is not None and s >= WALL_CLOCK_NS and (
+                    self._published[0] is None or s >= self._published[0]):
                 self._start('reset', pending, s)
-                self._markers = [m for m in self._markers if m > log]
+                self._drop_markers(log)
             run = self.runs[-1]
             run.last_stamp_ns = s
             run.samples += 1
