@@ -16,6 +16,7 @@ from ebac_ros.core import step_metrics
 from ebac_ros.preset import build_controller, build_model, load_preset
 from ebac_ros.tools.analysis.analyzer import analyze_bag
 from ebac_ros.tools.analysis.output import bag_dict
+from ebac_ros.tools.analysis.runs import RunTracker
 from ebac_ros.tools.analysis.synthetic import CONFIG_NODES, RunBagWriter, sampled_run
 import numpy as np
 import pytest
@@ -280,3 +281,27 @@ def test_help_and_docs_list_exactly_the_json_keys(tmp_path, step_run):
     named = re.findall(r'`([a-z_0-9]+)`', re.sub(r'\([^()]*\)', '', section))
     assert set(named) == keys | set(SEVERAL_KEYS) | set(REPORT_KEYS), \
         set(named) ^ (keys | set(SEVERAL_KEYS) | set(REPORT_KEYS))
+
+
+def test_a_late_state_of_the_old_run_stays_in_it_after_a_wall_clock_reset():
+    # wall-clock stamps (ms): the old run's states 100..103, the reset record published at 104
+    # and logged at 110; the old 102 and 103 are logged after it (a late controller), the new
+    # run's first state is stamped 105
+    ms = 1_000_000
+    t0 = 1_800_000_000_000 * ms
+    tracker = RunTracker()
+    tracker.assign(np.array([t0 + 100 * ms, t0 + 101 * ms]),
+                   np.array([t0 + 100 * ms, t0 + 101 * ms]), ms)
+    tracker.marker(t0 + 110 * ms, t0 + 104 * ms)
+    stamps = np.array([t0 + s * ms for s in (102, 103, 105, 106)])
+    runs, keep = tracker.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]),
+                                ms)
+    assert list(runs) == [0, 0, 1, 1] and keep.all()
+    assert tracker.runs[1].first_stamp_ns == t0 + 105 * ms
+    # without a source timestamp (publish = log time) the first state logged after it starts
+    # the run, as before
+    old = RunTracker()
+    old.assign(np.array([t0 + 100 * ms]), np.array([t0 + 100 * ms]), ms)
+    old.marker(t0 + 110 * ms, t0 + 110 * ms)
+    runs, _ = old.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]), ms)
+    assert list(runs) == [1, 1, 1, 1]
