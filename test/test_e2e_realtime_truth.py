@@ -5,8 +5,9 @@ The launch's real-time session with ``loop:=separate`` (joint_sim, ebac_controll
 and mcap_recorder, each a process), or the same loop against a plant of this test's own that
 behaves like ros2_control's joint_state_broadcaster and an effort forward controller (its own
 joint order, an extra joint, wall-clock stamps, the last command held). Checked from the bag
-(read with rosbags): the first step's overshoot equals the lockstep run's (the core's sampled
-simulation) within 1 percentage point, and the controller's dropped-state counter equals the
+(read with rosbags): where no command was held over 5 periods while the step rose, its
+overshoot equals the lockstep run's (the core's sampled simulation) within 1 percentage point
+(else the analysis must report the hold), and the controller's dropped-state counter equals the
 joint states the bag holds without a controller record, within the recorder's own count of what
 it missed (its final ``/mcap_recorder/losses`` record). The state-age percentiles are printed;
 they are benchmark figures (benchmarks/bench_realtime.py), not asserted here.
