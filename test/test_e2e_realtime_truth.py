@@ -62,6 +62,19 @@ def _lockstep_overshoot(preset='paper'):
     return step_metrics(run.t, run.y, 0.0).overshoot_pct
 
 
+def _kept_time(rec, rising):
+    """
+    Return (longest hold in ms, whether the loop kept its time) over the records ``rising``.
+
+    A hold is the time between two answers (their periodicity); with no answer in the window
+    the command was held for all of it. Kept: at most KEPT_TIME_HOLD_SAMPLES periods.
+    """
+    periods_s = rec['periodicity_s'][rising]
+    held_ms = float(periods_s.max() if periods_s.size else RISE_WINDOW_S) * 1e3
+    period_ms = float(load_preset('paper')['joint_sim']['period_s']) * 1e3
+    return held_ms, held_ms <= KEPT_TIME_HOLD_SAMPLES * period_ms
+
+
 def _records(topics):
     names = list(topics['/ebac_controller/state'][0][1].name)
     stamps = np.array([conv.stamp_to_ns(m.header.stamp)
@@ -136,10 +149,9 @@ def test_separate_loop_under_load_answers_the_newest_state(ros_env, tmp_path):
     stamps, rec = _records(topics)
     # The longest a command was held while the step rose (the answers' periodicity).
     t_s = (stamps - stamps[0]) * 1e-9
-    held_ms = float(rec['periodicity_s'][1:][t_s[1:] <= RISE_WINDOW_S].max()) * 1e3
-    period_ms = float(load_preset('paper')['joint_sim']['period_s']) * 1e3
+    held_ms, kept = _kept_time(rec, np.nonzero(t_s <= RISE_WINDOW_S)[0][1:])
     print(f'longest hold while rising {held_ms:.1f} ms')
-    if held_ms <= KEPT_TIME_HOLD_SAMPLES * period_ms:
+    if kept:
         # The loop kept its time: the step is the lockstep step.
         assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
     else:
@@ -270,15 +282,12 @@ def test_a_reset_in_a_separate_real_time_loop_steps_as_the_first_run(ros_env, tm
     metrics = step_metrics(t_s[second] - t_s[restart[0]], rec['y'][second], 0.0)
     # The longest a command was held while the step rose: the time between two answers (the
     # first answer's period spans the reset itself, with the joint at rest on a zero command).
-    rising = np.nonzero(second & (t_s <= t_s[restart[0]] + RISE_WINDOW_S))[0][1:]
-    periods_s = rec['periodicity_s'][rising]
-    # no second answer within the window: held for all of it
-    held_ms = float(periods_s.max() if periods_s.size else RISE_WINDOW_S) * 1e3
-    period_ms = float(load_preset('paper')['joint_sim']['period_s']) * 1e3
+    held_ms, kept = _kept_time(
+        rec, np.nonzero(second & (t_s <= t_s[restart[0]] + RISE_WINDOW_S))[0][1:])
     print(f'\nafter the reset: overshoot {metrics.overshoot_pct:.4f} %, rise '
           f'{metrics.rise_time_s:.4f} s, longest hold {held_ms:.1f} ms')
     assert abs(rec['y'][second][-1] - 1.0) < 0.05
-    if held_ms <= KEPT_TIME_HOLD_SAMPLES * period_ms:
+    if kept:
         # The loop kept its time: the restarted step is the lockstep step.
         assert abs(metrics.overshoot_pct - _lockstep_overshoot()) <= 1.0
         return
