@@ -305,3 +305,25 @@ def test_a_late_state_of_the_old_run_stays_in_it_after_a_wall_clock_reset():
     old.marker(t0 + 110 * ms, t0 + 110 * ms)
     runs, _ = old.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]), ms)
     assert list(runs) == [1, 1, 1, 1]
+
+
+def test_the_reset_clock_time_in_the_record_splits_a_bag_without_publish_times():
+    # as above, in a converted copy: publish = log time, but the record says the reset fell at
+    # 104 ms on the samples' clock, so the late 102 and 103 stay in the old run
+    ms = 1_000_000
+    t0 = 1_800_000_000_000 * ms
+    tracker = RunTracker()
+    tracker.assign(np.array([t0 + 100 * ms, t0 + 101 * ms]),
+                   np.array([t0 + 100 * ms, t0 + 101 * ms]), ms)
+    tracker.marker(t0 + 110 * ms, t0 + 110 * ms, t0 + 104 * ms)
+    stamps = np.array([t0 + s * ms for s in (102, 103, 105, 106)])
+    runs, keep = tracker.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]),
+                                ms)
+    assert list(runs) == [0, 0, 1, 1] and keep.all()
+    assert tracker.runs[1].first_stamp_ns == t0 + 105 * ms
+    # the clock time rules over a publish time that says otherwise
+    other = RunTracker()
+    other.assign(np.array([t0 + 100 * ms]), np.array([t0 + 100 * ms]), ms)
+    other.marker(t0 + 110 * ms, t0 + 102 * ms, t0 + 104 * ms)
+    runs, _ = other.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]), ms)
+    assert list(runs) == [0, 0, 1, 1]

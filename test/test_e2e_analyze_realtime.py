@@ -10,11 +10,16 @@ a user would (``ebac_analyze --json``) and checked against what is computed here
 own states (read with rosbags): two runs (the start and the reset), the gains of each step as
 the config records say, times from each run's start, and every step metric present equal to
 ``step_metrics`` of the run's recorded samples within the bound the analysis states with it.
+A ``rosbags-convert`` copy (sqlite3 and back to MCAP: no publish times) gives the same runs
+and metrics: the reset record states its time on the samples' clock.
 """
 
 import contextlib
 import io
+from pathlib import Path
 import signal
+import subprocess
+import sys
 import time
 
 from analyze_helpers import strict_json
@@ -33,6 +38,7 @@ RUN_S = 20.0
 CHANGE_AFTER_S = 5.0
 RESET_AFTER_S = 10.0
 NEW_K_PF = 60.0
+CONVERT = Path(sys.executable).with_name('rosbags-convert')
 
 
 def _analyze(bag):
@@ -149,3 +155,37 @@ def test_a_real_time_launch_bag_with_a_change_and_a_reset(ros_env, tmp_path, loo
     assert 'rise_time_s' in checked and 'overshoot_pct' in checked, checked
     # Whatever the analysis lists, its exit code says (1 with problems, 0 without).
     assert code == (1 if problems else 0), (code, problems)
+    # The reset record states where on the samples' clock the reset fell: after the call,
+    # after every state of the old run and no later than the new run's first.
+    reset_clock = [r['reset_clock_ns'] for r in _joint_sim_records(bag) if r['stamp_ns'] == 0]
+    assert len(reset_clock) == 1, reset_clock
+    old_run = stamps[:restart][rec['y'][:restart] > 0.5]
+    assert reset_ns < reset_clock[0] <= stamps[restart] and old_run[-1] < reset_clock[0]
+    # A converted copy has no publish times; the record's clock time splits it the same way.
+    copy = _converted(bag, tmp_path)
+    _code, again = _analyze(copy)
+    assert again['runs'] == doc['runs']
+    assert [_metrics(s) for s in again['segments']] == [_metrics(s) for s in doc['segments']]
+
+
+def _joint_sim_records(bag):
+    """Return joint_sim's config records in the bag (read with rosbags), as YAML mappings."""
+    import yaml
+    return [yaml.safe_load(m.data) for _, m in _read_bag(bag).get('/joint_sim/config', [])]
+
+
+def _metrics(segment):
+    """Return what a segment says of its step (run, kind, times, metrics and their bounds)."""
+    keys = ('run', 'kind', 'step_time_s', 'rise_time_s', 'rise_time_bound_s', 'settling_time_s',
+            'settling_time_bound_s', 'overshoot_pct', 'overshoot_bound_pct')
+    return {k: segment.get(k) for k in keys}
+
+
+def _converted(bag, tmp_path):
+    """Return a ``rosbags-convert`` copy of ``bag``: to sqlite3 and back to MCAP."""
+    sqlite, back = tmp_path / 'sqlite_bag', tmp_path / 'mcap_again'
+    for src, dst, storage in ((bag, sqlite, 'sqlite3'), (sqlite, back, 'mcap')):
+        proc = subprocess.run([str(CONVERT), '--src', str(src), '--dst', str(dst),
+                               '--dst-storage', storage], capture_output=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    return back

@@ -146,19 +146,26 @@ def test_check_value_accepts_the_edges_and_refuses_just_outside():
     assert check_parameter({'x': spec}, Parameter('other', value=5)) is None
 
 
-@pytest.mark.parametrize('stamp_ns', [None, 0, 1_234_567_890_123])
-def test_a_record_made_in_two_parts_is_the_yaml_of_the_whole_record(stamp_ns):
+@pytest.mark.parametrize('stamp_ns, reset_clock_ns', [(None, None), (0, None),
+                                                     (1_234_567_890_123, None),
+                                                     (0, 1_797_000_000_123_456_789)])
+def test_a_record_made_in_two_parts_is_the_yaml_of_the_whole_record(stamp_ns, reset_clock_ns):
     # The controller makes the body where a change is accepted and adds sequence and stamp
-    # at the sample: the text must be what one safe_dump of the record gives.
+    # at the sample: the text must be what one safe_dump of the record gives (a real-time
+    # reset's record also has its clock time, a key only then).
     parameters = dict(defaults('ebac_controller'), joints=['a: b', "it's"], law='ebac',
                       effort_limit=1e300, guard_error_range=-0.0, odd='null')
-    record = ConfigRecord('/ns/ebac_controller', 7, stamp_ns, parameters)
-    whole = yaml.safe_dump({'node': record.node, 'sequence': 7, 'stamp_ns': stamp_ns,
-                            'parameters': {k: list(v) if isinstance(v, (list, tuple)) else v
-                                           for k, v in parameters.items()}}, sort_keys=True)
+    record = ConfigRecord('/ns/ebac_controller', 7, stamp_ns, parameters, reset_clock_ns)
+    content = {'node': record.node, 'sequence': 7, 'stamp_ns': stamp_ns,
+               'parameters': {k: list(v) if isinstance(v, (list, tuple)) else v
+                              for k, v in parameters.items()}}
+    if reset_clock_ns is not None:
+        content['reset_clock_ns'] = reset_clock_ns
+    whole = yaml.safe_dump(content, sort_keys=True)
     assert config_text(record) == whole
     assert parse_config(whole) == ConfigRecord('/ns/ebac_controller', 7, stamp_ns,
-                                               yaml.safe_load(whole)['parameters'])
+                                               yaml.safe_load(whole)['parameters'],
+                                               reset_clock_ns)
 
 
 def test_the_recorders_default_topics_are_every_topic_of_the_qos_contract():

@@ -430,7 +430,11 @@ class JointSim(TableParameters, Node):
         self._command_time_s = -math.inf
         self._started = False
         self._done = False
-        self._config_pub.publish(_record(self._values), 0)
+        # In real time the stamps go on: the record says where on the samples' clock the reset
+        # fell, which tells a late state of the old run from the new run's, also in a bag
+        # without publish times (a converted copy).
+        self._config_pub.publish(_record(self._values), 0, None if self._lockstep
+                                 else self.get_clock().now().nanoseconds)
         self.get_logger().info('reset to the initial state at t = 0')
 
     def _publish_sample(self, stamp_ns: int) -> None:

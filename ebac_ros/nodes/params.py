@@ -235,15 +235,18 @@ class ConfigPublisher:
         self._pub = node.create_publisher(String, '~/config', CONFIG_QOS)
         self._sequence = 0
 
-    def publish(self, values: Mapping[str, Any], stamp_ns: Optional[int] = None) -> None:
-        """Publish ``values`` as the next configuration record."""
-        self.publish_body(self.body(values), stamp_ns)
+    def publish(self, values: Mapping[str, Any], stamp_ns: Optional[int] = None,
+                reset_clock_ns: Optional[int] = None) -> None:
+        """Publish ``values`` as the next configuration record (a reset's: its clock time)."""
+        self.publish_body(self.body(values), stamp_ns, reset_clock_ns)
 
     def body(self, values: Mapping[str, Any]) -> str:
         """Return the costly part of a record of ``values``, for :meth:`publish_body`."""
         return config_body(self._node.get_fully_qualified_name(), values)
 
-    def publish_body(self, body: str, stamp_ns: Optional[int] = None) -> None:
+    def publish_body(self, body: str, stamp_ns: Optional[int] = None,
+                     reset_clock_ns: Optional[int] = None) -> None:
         """Publish a record made by :meth:`body` as the next one."""
-        self._pub.publish(String(data=body + config_tail(self._sequence, stamp_ns)))
+        self._pub.publish(String(data=body + config_tail(self._sequence, stamp_ns,
+                                                          reset_clock_ns)))
         self._sequence += 1

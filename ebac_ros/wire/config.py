@@ -38,12 +38,15 @@ class ConfigRecord:
     sequence: int
     stamp_ns: Optional[int]
     parameters: Dict[str, Any]
+    #: A real-time reset's time on the clock that stamps the samples (None otherwise): the
+    #: old run's samples are stamped before it, the new run's from it on.
+    reset_clock_ns: Optional[int] = None
 
 
 def config_text(record: ConfigRecord) -> str:
     """Return the YAML text of a record (the ``data`` of its ``std_msgs/String``)."""
-    return config_body(record.node, record.parameters) + config_tail(record.sequence,
-                                                                     record.stamp_ns)
+    return config_body(record.node, record.parameters) + config_tail(
+        record.sequence, record.stamp_ns, record.reset_clock_ns)
 
 
 def config_body(node: str, parameters: Mapping[str, Any]) -> str:
@@ -58,10 +61,16 @@ def config_body(node: str, parameters: Mapping[str, Any]) -> str:
                           sort_keys=True)
 
 
-def config_tail(sequence: int, stamp_ns: Optional[int]) -> str:
-    """Return the rest of a record's text: the keys that sort after ``parameters``."""
+def config_tail(sequence: int, stamp_ns: Optional[int],
+                reset_clock_ns: Optional[int] = None) -> str:
+    """
+    Return the rest of a record's text: the keys that sort after ``parameters``.
+
+    ``reset_clock_ns`` (a real-time reset's clock time) is written only when given.
+    """
     stamp = 'null' if stamp_ns is None else str(int(stamp_ns))
-    return f'sequence: {int(sequence)}\nstamp_ns: {stamp}\n'
+    reset = '' if reset_clock_ns is None else f'reset_clock_ns: {int(reset_clock_ns)}\n'
+    return f'{reset}sequence: {int(sequence)}\nstamp_ns: {stamp}\n'
 
 
 def parse_config(text: str) -> ConfigRecord:
@@ -74,11 +83,13 @@ def parse_config(text: str) -> ConfigRecord:
         raise ValueError('config record has no parameters mapping')
     stamp = content.get('stamp_ns')
     sequence = content.get('sequence')
-    if stamp is not None and not isinstance(stamp, int) or not isinstance(sequence, int):
-        raise ValueError('config record: stamp_ns must be an integer or null, sequence an '
-                         'integer')
+    reset = content.get('reset_clock_ns')
+    if stamp is not None and not isinstance(stamp, int) or not isinstance(sequence, int) or \
+            reset is not None and not isinstance(reset, int):
+        raise ValueError('config record: stamp_ns and reset_clock_ns must be integers or '
+                         'null, sequence an integer')
     return ConfigRecord(node=str(content.get('node', '')), sequence=sequence, stamp_ns=stamp,
-                        parameters=dict(content['parameters']))
+                        parameters=dict(content['parameters']), reset_clock_ns=reset)
 
 
 def model_period_s(parameters: Mapping[str, Any]) -> Optional[float]:

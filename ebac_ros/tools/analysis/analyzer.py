@@ -507,7 +507,7 @@ class BagAnalyzer:
         if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
             if self.runs.runs:
                 self.coverage.marker(message[1])
-            self.runs.marker(message[1], publish_ns)
+            self.runs.marker(message[1], publish_ns, record.reset_clock_ns)
 
     def _decode_states(self, items: List[Tuple[str, int, bytes]]
                        ) -> Optional[Dict[str, np.ndarray]]:

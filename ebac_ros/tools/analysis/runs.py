@@ -5,13 +5,11 @@ A run starts at the bag's first controller state, where the sample stamps go bac
 (at most one period after 0: a lockstep reset or a new joint_sim, sim time from 0), and at a
 reset that leaves the stamps going on (real time, wall clock): joint_sim publishes its
 ``/joint_sim/config`` again with ``stamp_ns: 0`` before the run's first sample, so the first
-controller state logged after that record starts the run (with sim-time stamps the record only
-names the reason: a late state of the old run can be logged after it). With wall-clock stamps
-a late state of the old run is told by its stamp: before the record's publish time (the
-writer's source timestamp, joint_sim's clock, which stamps the samples), where the bag has
-one (a publish time equal to the log time is none: the old rule then). A stamp that goes back
-elsewhere is out of order (dropped, counted). A configuration record belongs to the run in
-whose log-time span it was recorded; times are from the run's start (:attr:`RunInfo.origin_ns`).
+controller state logged after that record starts the run, unless its wall-clock stamp is before
+the bound of :meth:`RunTracker.marker` (a late state of the old run). With sim-time stamps the
+record only names the reason. A stamp that goes back elsewhere is out of order (dropped,
+counted). A configuration record belongs to the run in whose log-time span it was recorded;
+times are from the run's start (:attr:`RunInfo.origin_ns`).
 """
 
 import bisect
@@ -68,17 +66,29 @@ class RunTracker:
     def __init__(self) -> None:
         self.runs: List[RunInfo] = []
         self._markers: List[int] = []
-        #: Each marker's publish time, where it differs from its log time (else None).
+        #: Each marker's bound on the samples' clock: the reset's clock time, else its publish
+        #: time where that differs from its log time, else None.
         self._published: List[Optional[int]] = []
         self._last_stamp: Optional[int] = None
         self.out_of_order = 0
 
-    def marker(self, log_ns: int, publish_ns: Optional[int] = None) -> None:
-        """Take a joint_sim config record with stamp 0 (a reset) logged at ``log_ns``."""
+    def marker(self, log_ns: int, publish_ns: Optional[int] = None,
+               clock_ns: Optional[int] = None) -> None:
+        """
+        Take a joint_sim config record with stamp 0 (a reset) logged at ``log_ns``.
+
+        A wall-clock stamp below the bound stays in the old run. The bound is ``clock_ns``,
+        the reset's time on the samples' clock (the record's ``reset_clock_ns``, kept by a
+        conversion); without it ``publish_ns``, the record's source timestamp from the same
+        clock; a publish time equal to the log time is none (no bound).
+        """
         if self.runs:
             self._markers.append(int(log_ns))
-            self._published.append(int(publish_ns) if publish_ns is not None
-                                   and int(publish_ns) != int(log_ns) else None)
+            if clock_ns is not None:
+                self._published.append(int(clock_ns))
+            else:
+                self._published.append(int(publish_ns) if publish_ns is not None
+                                       and int(publish_ns) != int(log_ns) else None)
 
     def _drop_markers(self, log_ns: int) -> None:
         """Forget the markers logged up to ``log_ns`` (their run has started)."""
