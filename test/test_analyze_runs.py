@@ -100,6 +100,26 @@ def test_removed_states_keep_the_metrics_within_their_bounds(tmp_path, step_run,
           f'{seg["settling_time_bound_s"]:.4f})')
 
 
+def test_a_recorder_that_kept_every_other_state_has_its_losses_counted(tmp_path, step_run):
+    # The period is the model record's: the median step of the states the bag holds would be
+    # two periods, and then no state would be missing.
+    keep = np.ones(len(step_run.t), dtype=bool)
+    keep[1:-1:2] = False
+    writer = _writer(tmp_path / 'half.mcap')
+    writer.write_run(step_run, keep_state=keep)
+    writer.close()
+    doc, _err = analyze_main(tmp_path / 'half.mcap', expect=1)
+    kinds = doc['integrity']['sample_gaps']
+    assert kinds['recorder']['samples'] == int((~keep).sum()) and kinds['loop']['gaps'] == 0
+    seg, = doc['segments']
+    own = step_metrics(step_run.t[keep], step_run.y[keep], 0.0, 0.0, reference=1.0)
+    for key in ('rise_time_s', 'settling_time_s', 'overshoot_pct'):
+        assert seg[key] == pytest.approx(getattr(own, key), abs=1e-9), key
+    # the pole times are a period away at most (5 % of the rise time would allow more)
+    assert seg['pole_times_after_step_s'][0] == 0.0
+    assert abs(seg['pole_times_after_step_s'][1] - 0.5) <= 1e-3 + 1e-9
+
+
 def _reset_scenario(path):
     """k_pf 80 at 2 s, alpha 3 at 4 s, reset; step_final 0.5 at 2 s, k_pf 90 + alpha 2.5."""
     p80 = EBAC.with_changes(k_pf=80.0)

@@ -146,9 +146,8 @@ def test_check_value_accepts_the_edges_and_refuses_just_outside():
     assert check_parameter({'x': spec}, Parameter('other', value=5)) is None
 
 
-@pytest.mark.parametrize('stamp_ns, reset_clock_ns', [(None, None), (0, None),
-                                                     (1_234_567_890_123, None),
-                                                     (0, 1_797_000_000_123_456_789)])
+@pytest.mark.parametrize('stamp_ns, reset_clock_ns', [
+    (None, None), (0, None), (1_234_567_890_123, None), (0, 1_797_000_000_123_456_789)])
 def test_a_record_made_in_two_parts_is_the_yaml_of_the_whole_record(stamp_ns, reset_clock_ns):
     # The controller makes the body where a change is accepted and adds sequence and stamp
     # at the sample: the text must be what one safe_dump of the record gives (a real-time

@@ -247,6 +247,6 @@ class ConfigPublisher:
     def publish_body(self, body: str, stamp_ns: Optional[int] = None,
                      reset_clock_ns: Optional[int] = None) -> None:
         """Publish a record made by :meth:`body` as the next one."""
-        self._pub.publish(String(data=body + config_tail(self._sequence, stamp_ns,
-                                                          reset_clock_ns)))
+        tail = config_tail(self._sequence, stamp_ns, reset_clock_ns)
+        self._pub.publish(String(data=body + tail))
         self._sequence += 1

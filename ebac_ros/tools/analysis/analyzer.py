@@ -37,6 +37,7 @@ from ebac_ros.tools.analysis.traces import DecimatedTrace, PlaneTrace
 from ebac_ros.tools.analysis.windows import StampWindow
 from ebac_ros.tools.report import build_result, ReproductionResult
 from ebac_ros.wire import cdr, topics
+from ebac_ros.wire.config import model_period_s
 from ebac_ros.wire.losses import loss_counts, LOSS_KINDS, loss_problems, LossRecord, \
     parse_losses
 import numpy as np
@@ -67,6 +68,8 @@ WINDOW = 16384
 PROGRESS_PERIOD_S = 0.5
 #: Times after each segment's start at which the poles are recomputed (t0, t05).
 POLE_TIMES_S = (0.0, 0.5)
+#: A pole time's state may be this fraction of the step's rise time away from it.
+POLE_TIME_FRACTION = 0.05
 _CS_COLUMNS = ('e', 'k_p', 'k_v', 'r', 'x3', 'x4', 'run')
 #: Joint-state stamps kept (arrival order) to tell the loop's skipped samples from lost states.
 JOINT_RING = 65536
@@ -488,6 +491,8 @@ class BagAnalyzer:
                 self._on_losses(topic, message[2])
             else:
                 data.append(message)
+        if self.segments.period_ns is None:
+            self._period_from_records(configs)
         # the runs of this chunk first: a configuration belongs to the run it was recorded in
         states = self._decode_states([m for m in data if m[0] == TOPICS['state']])
         for _topic, log_ns, raw in configs:
@@ -495,6 +500,24 @@ class BagAnalyzer:
                                    self._last_run)
         self._release(*self._held)
         self._held = (data, states)
+
+    def _period_from_records(self, configs: List[Tuple[str, int, bytes]]) -> None:
+        """
+        Take the sample period from the model node's record, where one states it.
+
+        The median step of the first states is the period only where few are missing: a
+        recorder that lost every other state would make it two periods.
+        """
+        for topic, _log_ns, raw in configs:
+            if self.config_topics[topic] != self.config.model_node:
+                continue
+            try:
+                period_s = model_period_s(parse_config(raw).parameters)
+            except (ValueError, TypeError):
+                continue
+            if period_s:
+                self.segments.period_ns = int(round(period_s * 1e9))
+                return
 
     def _reset_marker(self, message: Tuple[str, int, bytes],
                       publish_ns: Optional[int] = None) -> None:
@@ -506,7 +529,7 @@ class BagAnalyzer:
         known = [c.sequence for c in self.config.configs.get(MODEL_NODE, [])]
         if record.stamp_ns == 0 and record.sequence > 0 and record.sequence not in known:
             if self.runs.runs:
-                self.coverage.marker(message[1])
+                self.coverage.marker(message[1], publish_ns, record.reset_clock_ns)
             self.runs.marker(message[1], publish_ns, record.reset_clock_ns)
 
     def _decode_states(self, items: List[Tuple[str, int, bytes]]
@@ -763,11 +786,15 @@ class BagAnalyzer:
         model = self.config.model()
         reports: List[Optional[PoleReport]] = []
         times: List[Optional[float]] = []
-        period_s = (self.segments.period_ns or 0) * 1e-9
+        # The state nearest each pole time: within half a period, or (a real-time loop's
+        # stamps are not on a grid, a lossy one has gaps) within POLE_TIME_FRACTION of the
+        # rise time; pole_times_after_step_s says which state's time it was.
+        tol_s = 0.5 * (self.segments.period_ns or 0) * 1e-9
+        if math.isfinite(metrics.rise_time_s):
+            tol_s = max(tol_s, POLE_TIME_FRACTION * metrics.rise_time_s)
         for offset_s in POLE_TIMES_S:
             i = int(np.argmin(np.abs(t - (t0 + offset_s))))
-            if not seg.start_known or abs(float(t[i]) - (t0 + offset_s)) > 0.5 * period_s \
-                    + 1e-12:
+            if not seg.start_known or abs(float(t[i]) - (t0 + offset_s)) > tol_s + 1e-12:
                 reports.append(None)
                 times.append(None)
                 if seg.start_known:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import struct
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from ebac_ros.tools.analysis.runs import RunInfo, WALL_CLOCK_NS
+from ebac_ros.tools.analysis.runs import RunInfo, RunTracker
 from ebac_ros.wire import topics
 import numpy as np
 
@@ -153,9 +153,8 @@ class CoverageTracker:
         self._spans: Dict[Tuple[str, int], _Span] = {}
         self._counters: Dict[Tuple[str, str], _Counter] = {}
         self.lost_records = 0
-        self._markers: List[int] = []
-        self._joint_run = 0
-        self._joint_last: Optional[Tuple[int, int]] = None     # (stamp, log) of the last one
+        #: The joint states' runs, told apart by the controller states' rule.
+        self._joint_runs = RunTracker()
         self.diagnostics = 0
         self.undecodable = 0
 
@@ -177,40 +176,19 @@ class CoverageTracker:
                 span.first_ns = min(span.first_ns, low)
                 span.last_ns = max(span.last_ns, high)
 
-    def marker(self, log_ns: int) -> None:
-        """Take a reset (joint_sim's config with stamp 0) logged at ``log_ns``."""
-        self._markers.append(int(log_ns))
+    def marker(self, log_ns: int, publish_ns: Optional[int] = None,
+               clock_ns: Optional[int] = None) -> None:
+        """Take a reset (joint_sim's config with stamp 0), as :meth:`RunTracker.marker`."""
+        self._joint_runs.marker(log_ns, publish_ns, clock_ns)
 
     def joint_states(self, stamps_ns: np.ndarray, log_ns: np.ndarray, period_ns: int) -> None:
-        """
-        Count joint states, each in its run (as :class:`~.runs.RunTracker` tells runs apart).
-
-        A run starts where the stamps go back to the start (within a period of 0) or, with
-        wall-clock stamps, at the first joint state logged after a reset record.
-        """
-        n = len(stamps_ns)
-        if n == 0:
+        """Count joint states, each in its run (told apart as :class:`~.runs.RunTracker` does)."""
+        if len(stamps_ns) == 0:
             return
         stamps = np.asarray(stamps_ns, dtype=np.int64)
-        logs = np.asarray(log_ns, dtype=np.int64)
-        prev_stamp = np.empty(n, dtype=np.int64)
-        prev_log = np.empty(n, dtype=np.int64)
-        if self._joint_last is None:
-            prev_stamp[0], prev_log[0] = stamps[0], logs[0]
-        else:
-            prev_stamp[0], prev_log[0] = self._joint_last
-        prev_stamp[1:], prev_log[1:] = stamps[:-1], logs[:-1]
-        back = (stamps < prev_stamp) & (stamps <= max(period_ns, 0))
-        markers = np.asarray(self._markers, dtype=np.int64)
-        crossed = (np.searchsorted(markers, logs, side='right')
-                   > np.searchsorted(markers, prev_log, side='right'))
-        new = back | (crossed & (stamps >= WALL_CLOCK_NS))
-        if self._joint_last is None:
-            new[0] = False
-        runs = self._joint_run + np.cumsum(new)
-        self._joint_run = int(runs[-1])
-        self._joint_last = (int(stamps[-1]), int(logs[-1]))
-        self.add(topics.JOINT_STATES, runs, stamps)
+        runs, keep = self._joint_runs.assign(stamps, np.asarray(log_ns, dtype=np.int64),
+                                             max(period_ns, 0))
+        self.add(topics.JOINT_STATES, runs[keep], stamps[keep])
 
     def diagnostic(self, data: bytes) -> None:
         """Take one ``/diagnostics`` message: the counters of joint_sim, controller, monitor."""
