@@ -184,6 +184,14 @@ PARAMETERS: Dict[str, Dict[str, ParamSpec]] = {
                                    'beside busy processes', read_only=True),
         'input_period_s': ParamSpec(0.005, 'Wall time between two takes of the queued '
                                     'controller records (s); the queue holds 10,000', 1e-4, 0.2),
+        'input_policy': ParamSpec('every', '"every": take every controller record (the reports '
+                                  'fall on the same sample stamps in every lockstep run, and the '
+                                  "measured delay is the p99 of every record's state age); "
+                                  '"newest": keep only the newest (best effort, depth 1) and '
+                                  'take it every input_period_s, a cost per report, not per '
+                                  'sample (the measured delay is then the p99 of the taken '
+                                  "records' ages; the launch sets it in real time)",
+                                  choices=('every', 'newest'), read_only=True),
         'cpus': ParamSpec('', 'CPUs this process runs on, as taskset -c takes them (0,2 or '
                           "1-3; '' = any): the session's loop_cpu keeps the loop's CPU free of "
                           'the monitor', read_only=True, check=cpu_list_reason),

@@ -287,10 +287,14 @@ def plan_session(preset: str = 'paper', mode: str = 'realtime', duration_s: Any 
             params = {'clock_mode': mode, 'duration_s': duration,
                       'wait_for_subscribers': subscribers, 'wait_for_topics': topics,
                       'start_delay_s': START_SETTLE_S}
-        elif name == 'dpm_monitor' and recording:
-            # The first pole report waits until the monitor's own writers match the
-            # recorder's readers (joint_sim's gate sees them in its graph earlier).
-            params = {'wait_for_readers': 1}
+        elif name == 'dpm_monitor':
+            if recording:
+                # The first pole report waits until the monitor's own writers match the
+                # recorder's readers (joint_sim's gate sees them in its graph earlier).
+                params['wait_for_readers'] = 1
+            if not lockstep:
+                # In real time a report needs the newest record, not every one.
+                params['input_policy'] = 'newest'
         elif name in ('ebac_controller', 'mcap_recorder'):
             # In lockstep they follow /clock: the controller's staleness and every stamp of
             # their diagnostics are sim time, like joint_sim's and the monitor's.

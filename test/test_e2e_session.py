@@ -396,24 +396,22 @@ def test_a_realtime_launch_bag_holds_every_report_the_monitor_published(ros_env,
         session.stop()
     outputs = {name: session.text(name) for name in session.procs}
     assert codes == dict.fromkeys(session.procs, 0), outputs
+    # In real time the monitor takes the newest record (input_policy newest) and counts the
+    # records it skipped: taken and skipped are every record the controller sent.
     ended = re.search(r'the loop has ended: (\d+) records taken, (\d+) reports published, '
-                      r'(\d+) lost', outputs['dpm_monitor'])
+                      r'(\d+) skipped', outputs['dpm_monitor'])
     assert ended, outputs['dpm_monitor'][-2000:]
-    taken, published, lost = (int(g) for g in ended.groups())
+    taken, published, skipped = (int(g) for g in ended.groups())
     topics = _read_bag(_bag_of(tmp_path / 'bags'))
-    assert taken + lost == len(topics['/ebac_controller/state'])
+    states = [conv.stamp_to_ns(m.header.stamp) for _, m in topics['/ebac_controller/state']]
+    assert taken + skipped == len(states)
     assert len(topics['/dpm_monitor/poles']) == len(topics['/dpm_monitor/dominant']) == published
-    # the monitor's decimation rule over the controller states the bag holds, in arrival
-    # order: with no record lost it reported exactly those
-    from ebac_ros.core.poles import is_reported
-    last, expected = None, 0
-    for _log, msg in topics['/ebac_controller/state']:
-        stamp = conv.stamp_to_ns(msg.header.stamp)
-        if is_reported(stamp, last, 10_000_000):
-            last, expected = stamp, expected + 1
-    if lost == 0:
-        assert published == expected, (published, expected)
-    assert published > 200
+    # Each report is of a record the bag holds, the reports at least the monitor's period
+    # apart (its decimation rule), and at least one per two periods of the run on average.
+    reported = [conv.stamp_to_ns(m.header.stamp) for _, m in topics['/dpm_monitor/poles']]
+    assert set(reported) <= set(states)
+    assert min(np.diff(reported)) >= 10_000_000
+    assert published > (states[-1] - states[0]) / 20_000_000
     analysis = analyze_bag(_bag_of(tmp_path / 'bags'))   # gaps of skipped ticks may be listed
     coverage = [p.text for p in analysis.problem_records if p.kind == 'coverage']
     assert not coverage, coverage

@@ -183,6 +183,9 @@ def test_lockstep_nodes_follow_sim_time_and_joint_sim_waits_for_the_recorder():
     assert realtime.duration_s == 0.0
     assert [n.name for n in realtime.nodes] == ['ebac_controller', 'dpm_monitor', 'joint_sim']
     assert realtime.node('joint_sim')['wait_for_subscribers'] == 1
+    # in real time the monitor takes the newest record; in lockstep every one
+    assert realtime.node('dpm_monitor') == {'input_policy': 'newest'}
+    assert 'input_policy' not in plan.node('dpm_monitor')
 
 
 def test_the_plant_argument_picks_the_plant_node_and_the_model_source():

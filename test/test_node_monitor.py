@@ -257,3 +257,44 @@ def test_a_monitor_whose_inputs_stop_says_stale_not_stable(context):
                                        if s.name.startswith('dpm_monitor')]
     finally:
         h.close()
+
+
+def _diagnostic_value(h, key):
+    values = [kv.value for a in h.diagnostics for s in a.status
+              if s.name.startswith('dpm_monitor') for kv in s.values if kv.key == key]
+    return values[-1] if values else None
+
+
+def test_newest_takes_the_newest_record_and_counts_the_rest_as_skipped(context):
+    # input_policy newest (the launch's real-time setting): a burst of 400 records between
+    # two takes leaves the newest one; the first record is held while the readers are missing.
+    h = Harness(context, overrides=[Parameter('input_policy', value='newest'),
+                                    Parameter('input_period_s', value=0.2),
+                                    Parameter('wait_for_readers', value=2)], model_overrides={})
+    try:
+        h.sample(0, _x3(0), 0.01)
+        h.spin_for(0.5)                    # a take holds it
+        for k in range(1, 400):
+            h.sample(k * MS, _x3(k), 0.01)
+        h.spin_for(0.5)
+        assert h.poles == []
+        h.probe.create_subscription(JointState, '/dpm_monitor/poles', lambda m: None, DATA_QOS)
+        h.probe.create_subscription(JointState, '/dpm_monitor/dominant', lambda m: None,
+                                    DATA_QOS)
+        assert h.spin_until(lambda: len(h.poles) >= 2), (h.stamps(), h.monitor._taken)
+        for k in range(400, 800):
+            h.sample(k * MS, _x3(k), 0.01)
+        assert h.spin_until(lambda: len(h.poles) >= 3)
+        h.spin_for(1.2)                    # a diagnostics period
+        # the run's first record, the newest of the first burst, the newest of the second
+        assert h.stamps() == [0, 399 * MS, 799 * MS]
+        got = h.report_at(799 * MS)
+        out = evaluate(PAPER, 1.0, _x3(799), 0.01)
+        expected = analyze_poles(MODEL, float(out.k_p), float(out.k_v), _x3(799))
+        np.testing.assert_allclose(got.poles, expected.poles, rtol=1e-12)
+        assert _diagnostic_value(h, 'records_taken') == '3'
+        assert _diagnostic_value(h, 'skipped_controller_records') == '797'
+        assert _diagnostic_value(h, 'lost_controller_records') == '0'
+        assert h.monitor.losses().missed == 0
+    finally:
+        h.close()

@@ -8,10 +8,10 @@ measured from the records' ``state_age_s``, with its delay margin); it publishes
 ``~/config``, ``~/losses`` (:mod:`ebac_ros.wire.losses`: the input records it never got) and
 ``/diagnostics``: OK, WARN, ERROR, STALE (README). Input:
 ``/ebac_controller/state``, taken in bounded batches every ``input_period_s`` from a hidden
-node's subscription that no executor spins. Reports are decimated by ``period_s``. The model
-is the ``model_node``'s ``~/config`` record, or the own ``plant.*``/``drive.*`` parameters
-after ``MODEL_FETCH_TIMEOUT_S``; records wait for the model and ``wait_for_readers``;
-``end_with_run``. The step delay margin is searched in a worker process.
+node's subscription that no executor spins (``input_policy`` newest: only the newest record).
+Reports are decimated by ``period_s``. The model is the ``model_node``'s ``~/config`` record,
+or the own ``plant.*``/``drive.*`` parameters after ``MODEL_FETCH_TIMEOUT_S``; records wait
+for the model and ``wait_for_readers``; ``end_with_run``. The step margin: a worker process.
 """
 
 
@@ -36,7 +36,7 @@ from ebac_ros.nodes.entry import (flush_publishers, hardware_id, run_node, shutd
 from ebac_ros.nodes.guard_worker import GuardWorker
 from ebac_ros.nodes.params import check_parameters, ConfigPublisher, read_all, TableParameters
 from ebac_ros.nodes.qos import (CONFIG_QOS, DATA_QOS, DIAGNOSTICS_QOS, LOSSES_QOS,
-                                MARKERS_QOS, MONITOR_INPUT_QOS)
+                                MARKERS_QOS, MONITOR_INPUT_QOS, MONITOR_NEWEST_QOS)
 from ebac_ros.nodes.step_margin_worker import StepMarginWorker
 from ebac_ros.preset import (build_controller, build_model, build_profile, model_from_record,
                              PARAMETERS)
@@ -174,6 +174,10 @@ class DpmMonitor(TableParameters, Node):
         self._input_topic = f'{self._controller_node}/state'
         self._controller_state_sub: Any = None
         self._input_gaps = SequenceGaps()
+        # newest: the records between two takes are skipped by design, not lost
+        self._newest = self._values['input_policy'] == 'newest'
+        self._last_sequence: Optional[int] = None
+        self._first: Optional[Tuple[bytes, Dict[str, Any]]] = None   # held for the readers
         self._lost_event: Any = None
         self._dds_lost = 0
         self._losses_pub = self.create_publisher(String, '~/losses', LOSSES_QOS)
@@ -357,7 +361,8 @@ class DpmMonitor(TableParameters, Node):
             return False
         # Never called: the input node is not spun; _on_input_timer takes the queue.
         sub = self._input_node.create_subscription(
-            JointState, self._input_topic, _not_spun, MONITOR_INPUT_QOS, raw=True)
+            JointState, self._input_topic, _not_spun,
+            MONITOR_NEWEST_QOS if self._newest else MONITOR_INPUT_QOS, raw=True)
         self._controller_state_sub = sub
         try:
             with sub.handle:
@@ -398,36 +403,47 @@ class DpmMonitor(TableParameters, Node):
         sub = self._controller_state_sub
         if sub is None and not self._subscribe_when_published():
             return
-        if self._readers_missing():
-            return
         sub = self._controller_state_sub
         writers = sub.get_publisher_count()     # the numbers count with one publisher only
+        if self._readers_missing():
+            if self._newest and self._first is None:
+                # A newest queue keeps nothing for later: hold the run's first record.
+                with sub.handle:
+                    self._first = sub.handle.take_message(sub.msg_type, sub.raw)
+            return
         with sub.handle:
+            if self._first is not None:
+                first, self._first = self._first, None
+                self._take(first[0], first[1], writers)
             for _ in range(BATCH_LIMIT):
                 if not self._running:
                     return                     # shutting down: what is queued stays there
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
                     break
-                data, info = taken
-                self._taken += 1
-                self._idle_since_s = None
-                now_s = self._last_input_s = time.monotonic()
-                if self._lowered and now_s - self._left_checked_s > LEFT_CHECK_PERIOD_S:
-                    # behind at nice 19 (a batch takes seconds then): has the loop left?
-                    self._left_checked_s = now_s
-                    if self._loop_has_left():
-                        self._restore_priority()
-                age_s = conv.state_age_s(data)
-                if age_s == age_s:
-                    self._ages.append(age_s)
-                if self._input_gaps.observe(info.get('publication_sequence_number'), writers):
-                    self._warn_lost()
-                self._on_controller_state_raw(data)
+                self._take(taken[0], taken[1], writers)
             else:
                 return                         # a full batch: more may be queued
         if self._values['end_with_run']:
             self._end_when_drained()
+
+    def _take(self, data: bytes, info: Dict[str, Any], writers: int) -> None:
+        """Take one controller record: its state age, its sequence number, its report."""
+        self._taken += 1
+        self._idle_since_s = None
+        now_s = self._last_input_s = time.monotonic()
+        if self._lowered and now_s - self._left_checked_s > LEFT_CHECK_PERIOD_S:
+            # behind at nice 19 (a batch takes seconds then): has the loop left?
+            self._left_checked_s = now_s
+            if self._loop_has_left():
+                self._restore_priority()
+        age_s = conv.state_age_s(data)
+        if age_s == age_s:
+            self._ages.append(age_s)
+        sequence = info.get('publication_sequence_number') if writers == 1 else None
+        if self._input_gaps.observe(sequence, writers) and not self._newest:
+            self._warn_lost()
+        self._on_controller_state_raw(data, sequence)
 
     def _loop_has_left(self) -> bool:
         """Return whether ``joint_states`` had a publisher and has none now."""
@@ -458,9 +474,7 @@ class DpmMonitor(TableParameters, Node):
             return
         self.ended = True
         self._publish_diagnostic(ended=True)
-        self.get_logger().info(f'the loop has ended: {self._taken} records taken, '
-                               f'{self._published} reports published, '
-                               f'{self._input_gaps.missed} lost')
+        self.get_logger().info(self._ended_line())
         flush_publishers(self, [self._poles_pub, self._dominant_pub, self._sampled_pub,
                                 self._diagnostics_pub], END_FLUSH_TIMEOUT_S)
         self._running = False
@@ -474,13 +488,19 @@ class DpmMonitor(TableParameters, Node):
             self._last_lost_warn_s = now_s
             self.get_logger().warning(self._last_problem)
 
-    def _on_controller_state_raw(self, data: bytes) -> None:
+    def _on_controller_state_raw(self, data: bytes, sequence: Optional[int] = None) -> None:
         try:
             stamp_ns = conv.cdr_stamp_ns(data)
         except conv.MessageError:
             return
+        # The step per record: records skipped (newest) or lost between two count as many.
+        records = 1
+        if sequence is not None and self._last_sequence is not None and \
+                sequence > self._last_sequence:
+            records = sequence - self._last_sequence
+        self._last_sequence = sequence
         if self._last_stamp_ns is not None and 0 < stamp_ns - self._last_stamp_ns < 10 ** 9:
-            self._stamp_steps.append(stamp_ns - self._last_stamp_ns)
+            self._stamp_steps.append((stamp_ns - self._last_stamp_ns) // records)
         self._last_stamp_ns = stamp_ns
         if not is_reported(stamp_ns, self._last_published_ns, self._period_ns):
             return
@@ -613,6 +633,9 @@ class DpmMonitor(TableParameters, Node):
             if status is not None:
                 self._dds_lost = int(status.total_count)
         gaps = self._input_gaps
+        if self._newest:     # skipped by design: the input is not meant to be complete
+            return TopicLosses(received=gaps.received, missed=0, dds_lost=0,
+                               unchecked=gaps.unchecked)
         return TopicLosses(received=gaps.received, missed=gaps.missed, dds_lost=self._dds_lost,
                            unchecked=gaps.unchecked)
 
@@ -628,6 +651,23 @@ class DpmMonitor(TableParameters, Node):
         self._losses_sequence += 1
         self._losses_pub.publish(String(data=losses_text(record)))
 
+    def _ended_line(self) -> str:
+        """Return what the monitor says at the loop's end: records taken, reports, losses."""
+        return (f'the loop has ended: {self._taken} records taken, {self._published} reports '
+                'published, ' + (f'{self._skipped_records()} skipped' if self._newest
+                                 else f'{self._lost_records()} lost'))
+
+    def _skipped_records(self) -> int:
+        """Return the records not taken (newest), from the writer's first (numbered 1) on."""
+        gaps = self._input_gaps
+        if gaps.unchecked or self._last_sequence is None:
+            return gaps.missed
+        return max(0, self._last_sequence - gaps.received)
+
+    def _lost_records(self) -> int:
+        """Return the controller records lost on the way (none with input_policy newest)."""
+        return 0 if self._newest else self._input_gaps.missed
+
     def _input_silence_s(self) -> float:
         """Return the wall time since the last controller record was taken (0 before any)."""
         if self._last_input_s is None:
@@ -638,10 +678,9 @@ class DpmMonitor(TableParameters, Node):
         report = self._last_report
         level = self._level
         silence_s = self._input_silence_s()
+        lost = self._lost_records()
         if ended:
-            message = (f'the loop has ended: {self._taken} controller records taken, '
-                       f'{self._published} reports published, '
-                       f'{self._input_gaps.missed} records lost')
+            message = self._ended_line()
         elif silence_s > float(self._values['input_timeout_s']):
             # The last poles describe a loop that is not heard from: say so, not 'stable'.
             level = DiagnosticStatus.STALE
@@ -670,8 +709,12 @@ class DpmMonitor(TableParameters, Node):
         status.values = [
             KeyValue(key='level', value=_LEVEL_WORDS.get(level, '?')),
             KeyValue(key='published', value=str(self._published)),
-            KeyValue(key='lost_controller_records', value=str(self._input_gaps.missed)),
-            KeyValue(key='dds_lost_controller_records', value=str(self._dds_lost)),
+            KeyValue(key='lost_controller_records', value=str(lost)),
+            KeyValue(key='dds_lost_controller_records',
+                     value='0' if self._newest else str(self._dds_lost)),
+            KeyValue(key='skipped_controller_records',
+                     value=str(self._skipped_records() if self._newest else 0)),
+            KeyValue(key='input_policy', value=str(self._values['input_policy'])),
             KeyValue(key='records_taken', value=str(self._taken)),
             KeyValue(key='ended', value='true' if ended else 'false'),
             KeyValue(key='model_source', value=self._model_source or 'pending'),

@@ -45,6 +45,9 @@ CONTROL_INPUT = QosSpec(DATA_DEPTH)
 #: The monitor's batched input (/ebac_controller/state): ten seconds of 1 kHz records, so a
 #: monitor whose main thread runs at idle priority loses nothing while the loop has the CPU.
 MONITOR_INPUT = QosSpec(10 * DATA_DEPTH)
+#: The monitor's input with ``input_policy: newest``: only the newest record matters, and a
+#: best-effort reader costs the loop's writer no acknowledgements.
+MONITOR_NEWEST = QosSpec(1, reliable=False)
 #: Simulated time (lockstep); reliable, which rclpy's best-effort TimeSource request matches.
 CLOCK = QosSpec(DATA_DEPTH)
 #: Health on /diagnostics (low rate; diagnostic_aggregator subscribes reliable/volatile).
