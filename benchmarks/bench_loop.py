@@ -349,7 +349,7 @@ def joint_params(joints):
 
 
 def _session_procs(mode, seconds, loop, record, out_dir, env, sim_log, sim_params=None,
-                   controller_params=None, monitor=True, loop_cpu=''):
+                   controller_params=None, monitor=True, loop_cpu='', monitor_params=None):
     """
     Start the launch file's plan (monitor, recorder, loop); return {process: Popen}.
 
@@ -365,6 +365,8 @@ def _session_procs(mode, seconds, loop, record, out_dir, env, sim_log, sim_param
                                                      if n.name != 'dpm_monitor'))
     plan.node('joint_sim').update(sim_params or {})
     plan.node('ebac_controller').update(controller_params or {})
+    if monitor:
+        plan.node('dpm_monitor').update(monitor_params or {})
     procs = {}
     for node in plan.nodes:
         overrides = Path(out_dir) / f'{node.name}_overrides.yaml'
@@ -387,7 +389,7 @@ def _wait_first_sample(sim, sim_log, deadline):
 
 
 def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, joints=1,
-            monitor=True, loop_cpu=''):
+            monitor=True, loop_cpu='', monitor_params=None):
     """
     Run the launch file's plan (a composed or separate loop, with monitor and recorder).
 
@@ -395,7 +397,8 @@ def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, 
     ``loop_cpu``: the launch argument (the loop thread on that CPU, the readers on the others).
 
     ``joints`` simulated joints, one E-BAC each (:func:`joint_params`); ``loop_priority`` is
-    joint_sim's SCHED_FIFO priority (0 = normal scheduling, the default).
+    joint_sim's SCHED_FIFO priority (0 = normal scheduling, the default); ``monitor_params``
+    override the plan's monitor parameters (``input_policy``).
 
     Returns joint_sim's figures (rate, late and skipped samples, round trip and its histogram),
     each process's CPU share over the run and the loop process's CPU time per sample.
@@ -411,7 +414,7 @@ def session(mode, seconds, loop, record=True, timeout_s=300.0, loop_priority=0, 
             sim_params.update(round_trip_file=str(histogram_file), loop_priority=loop_priority)
             procs, loop_name = _session_procs(mode, seconds, loop, record, out_dir, env,
                                               sim_log, sim_params, controller_params, monitor,
-                                              loop_cpu)
+                                              loop_cpu, monitor_params)
             sim = procs[loop_name]
             handles = {name: psutil.Process(p.pid) for name, p in procs.items()}
             deadline = time.monotonic() + timeout_s
@@ -787,16 +790,21 @@ def composed_main(args, log):
         out[f'{loop}_session_cpu_to_pingpong'] = (out[f'{loop}_session_cpu_us_per_sample']
                                                   / out['pingpong_cpu_us_per_round_trip'])
     if args.realtime_s > 0:
-        bare_runs, rt_runs = [], {'composed': [], 'separate': []}
+        # composed_every: the launch's composed session with the monitor taking every record
+        # (input_policy every, lockstep's), the baseline of the real-time newest policy.
+        bare_runs, rt_runs = [], {'composed': [], 'separate': [], 'composed_every': []}
         for i in range(args.realtime_reps):
             print(f'real-time rep {i + 1}/{args.realtime_reps}: bare deadline loop (no ROS), '
-                  f'composed and separate loops with monitor and recorder, '
-                  f'{args.realtime_s:g} s each ...', file=log, flush=True)
+                  f'composed and separate loops with monitor and recorder, and composed with '
+                  f'the monitor taking every record, {args.realtime_s:g} s each ...', file=log,
+                  flush=True)
             bare_runs.append(bare_loop(args.realtime_s))
             for loop in rt_runs:
-                rt_runs[loop].append(session('realtime', args.realtime_s, loop,
-                                             loop_priority=args.loop_priority,
-                                             loop_cpu=args.loop_cpu))
+                rt_runs[loop].append(session(
+                    'realtime', args.realtime_s, loop.split('_')[0],
+                    loop_priority=args.loop_priority, loop_cpu=args.loop_cpu,
+                    monitor_params={'input_policy': 'every'} if loop.endswith('every')
+                    else None))
         # The median run of each by late share (the upper one of an even count, for the bare
         # loop as for the loops), so its figures belong together.
         out['bare_loop'] = sorted(bare_runs, key=lambda b: 1.0 - b['within_period_share'])[
@@ -867,6 +875,11 @@ def composed_main(args, log):
                   f'p50 {rt["round_trip_p50_ms"]:.3f} ms, p99 {rt["round_trip_p99_ms"]:.3f} ms, '
                   f'max {rt["round_trip_max_ms"]:.3f} ms; CPU '
                   + ', '.join(f'{n} {c:.0f} %' for n, c in rt['cpu_pct'].items()))
+            cpu_ratio = rt['session_cpu_us_per_sample'] / base
+            print(f'  {loop}: CPU of every process of the session '
+                  f'{rt["session_cpu_us_per_sample"]:.0f} us per sample = {cpu_ratio:.2f}x the '
+                  f"raw two-process ping-pong's {base:.0f} us per round trip "
+                  f"({'meets' if cpu_ratio <= 1.5 else 'misses'} the 1.5x target)")
     return 0
 
 

@@ -60,10 +60,13 @@ def _rerecorded(bag, tmp_path, ros_env):
         [sys.executable, '-m', 'ebac_ros.nodes.mcap_recorder', '--ros-args', '-p',
          f'path:={copy}'], env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        # Not the old recorder's own losses: the new recorder writes its own (and does not
+        # subscribe to them, so the player would wait its whole timeout for a reader).
+        played = sorted(t for t in topic_types(bag) if t != '/mcap_recorder/losses')
         player = procutil.start_process(
             [sys.executable, '-m', 'ebac_ros.nodes.mcap_player', str(bag), '--start-delay', '2',
-             '--wait-for-subscribers', '30'], env, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE)
+             '--wait-for-subscribers', '30', '--topics', *played], env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             _out, err = player.communicate(timeout=120.0)
         finally:
