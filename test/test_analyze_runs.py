@@ -120,6 +120,62 @@ def test_a_recorder_that_kept_every_other_state_has_its_losses_counted(tmp_path,
     assert abs(seg['pole_times_after_step_s'][1] - 0.5) <= 1e-3 + 1e-9
 
 
+def test_a_14_minute_real_time_bag_prints_at_most_40_lines(tmp_path):
+    # The default launch's real-time session for 14 minutes: one step, then the joint at rest;
+    # wall-clock stamps up to 0.2 ms late, the loop's skipped ticks (1 %, single and bursts)
+    # on neither topic, the recorder's losses (0.2 %) on the controller states only.
+    from dataclasses import replace
+    from ebac_ros.tools.analysis.synthetic import monitor_indices
+    rng = np.random.default_rng(14)
+    head = sampled_run(MODEL, EBAC, 4.0, 1e-3)
+    n = 10_000                                   # the rest, written in 10 s tiles
+    rest = replace(head, t=np.arange(n) * 1e-3, x=np.repeat(head.x[-1:], n, axis=0),
+                   **{c: np.full(n, getattr(head, c)[-1])
+                      for c in ('e', 'k_p', 'k_v', 'u', 'v', 'r', 'y')})
+    # the recorder's chunk size (1 MiB), not the other tests' small one
+    writer = RunBagWriter(tmp_path / 'long.mcap', MODEL, 0.01, commands=False,
+                          chunk_size_bytes=1 << 20)
+    writer.configure({n: VALUES[n] for n in CONFIG_NODES})
+    writer.log_offset_ns = 2_000_000
+    idx = monitor_indices(rest.t, 0.01)
+    tile_monitor = (idx,) + writer.pole_messages(rest, idx)
+    base = 1_800_000_000 * NS
+    kept = []
+    for i, (run, start_s) in enumerate([(head, 0.0)] + [(rest, 4.001 + 10.0 * j)
+                                                        for j in range(84)]):
+        stamps = base + np.round((run.t + start_s) * NS).astype(np.int64) + \
+            rng.integers(0, 200_000, len(run.t))
+        keep_joint = _drop_mask(len(run.t), 0.01, rng)
+        keep_state = _drop_mask(len(run.t), 0.002, rng)
+        if i == 0:
+            keep_joint[:300] = keep_state[:300] = True     # the rise itself is whole
+            kept = stamps[keep_joint & keep_state]
+            kept_y = run.y[keep_joint & keep_state]
+        writer.write_run(run, stamps_ns=stamps, keep_joint=keep_joint, keep_state=keep_state,
+                         monitor=None if i == 0 else tile_monitor)
+    writer.close()
+    from ebac_ros.tools.analyze import main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(tmp_path / 'long.mcap'), '--out', str(tmp_path / 'report'),
+                     '--no-figures', '--quiet'])
+    lines = out.getvalue().splitlines()
+    print(f'{len(lines)} stdout lines, {len(err.getvalue().splitlines())} stderr lines')
+    assert code == 1                            # the gaps are listed
+    assert len(lines) <= 40, out.getvalue()
+    assert len(err.getvalue().splitlines()) <= 2, err.getvalue()
+    import json
+    full = json.loads((tmp_path / 'report' / 'report.json').read_text())
+    assert full['samples'] > 800_000 and full['last_stamp_s'] > 14 * 60 - 1
+    step = full['segments'][0]
+    # the step's metrics from the states the bag holds (times from the run's start)
+    t = (kept - kept[0]) * 1e-9
+    ref = step_metrics(t, kept_y, 0.0, 0.0, reference=1.0)
+    assert step['step_time_s'] == 0.0
+    for key in ('rise_time_s', 'settling_time_s', 'overshoot_pct'):
+        assert step[key] == pytest.approx(getattr(ref, key), abs=1e-9), key
+
+
 def _reset_scenario(path):
     """k_pf 80 at 2 s, alpha 3 at 4 s, reset; step_final 0.5 at 2 s, k_pf 90 + alpha 2.5."""
     p80 = EBAC.with_changes(k_pf=80.0)
