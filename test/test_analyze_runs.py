@@ -359,47 +359,26 @@ def test_help_and_docs_list_exactly_the_json_keys(tmp_path, step_run):
         set(named) ^ (keys | set(SEVERAL_KEYS) | set(REPORT_KEYS))
 
 
-def test_a_late_state_of_the_old_run_stays_in_it_after_a_wall_clock_reset():
-    # wall-clock stamps (ms): the old run's states 100..103, the reset record published at 104
-    # and logged at 110; the old 102 and 103 are logged after it (a late controller), the new
-    # run's first state is stamped 105
+@pytest.mark.parametrize('publish_ms, clock_ms, runs_of_late', [
+    (104, None, [0, 0, 1, 1]),    # the record's source timestamp: the late states stay
+    (110, None, [1, 1, 1, 1]),    # publish = log time, no clock time: the first rule
+    (110, 104, [0, 0, 1, 1]),     # a converted copy: the record's reset_clock_ns
+    (102, 104, [0, 0, 1, 1]),     # the clock time rules over a publish time
+])
+def test_a_late_state_of_the_old_run_stays_in_it_after_a_wall_clock_reset(publish_ms, clock_ms,
+                                                                          runs_of_late):
+    # wall-clock stamps (ms): the old run's states 100 and 101 logged in time, the reset
+    # record logged at 110; the old 102 and 103 are logged after it (a late controller), the
+    # new run's first state is stamped 105
     ms = 1_000_000
     t0 = 1_800_000_000_000 * ms
     tracker = RunTracker()
     tracker.assign(np.array([t0 + 100 * ms, t0 + 101 * ms]),
                    np.array([t0 + 100 * ms, t0 + 101 * ms]), ms)
-    tracker.marker(t0 + 110 * ms, t0 + 104 * ms)
+    tracker.marker(t0 + 110 * ms, t0 + publish_ms * ms,
+                   None if clock_ms is None else t0 + clock_ms * ms)
     stamps = np.array([t0 + s * ms for s in (102, 103, 105, 106)])
     runs, keep = tracker.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]),
                                 ms)
-    assert list(runs) == [0, 0, 1, 1] and keep.all()
-    assert tracker.runs[1].first_stamp_ns == t0 + 105 * ms
-    # without a source timestamp (publish = log time) the first state logged after it starts
-    # the run, as before
-    old = RunTracker()
-    old.assign(np.array([t0 + 100 * ms]), np.array([t0 + 100 * ms]), ms)
-    old.marker(t0 + 110 * ms, t0 + 110 * ms)
-    runs, _ = old.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]), ms)
-    assert list(runs) == [1, 1, 1, 1]
-
-
-def test_the_reset_clock_time_in_the_record_splits_a_bag_without_publish_times():
-    # as above, in a converted copy: publish = log time, but the record says the reset fell at
-    # 104 ms on the samples' clock, so the late 102 and 103 stay in the old run
-    ms = 1_000_000
-    t0 = 1_800_000_000_000 * ms
-    tracker = RunTracker()
-    tracker.assign(np.array([t0 + 100 * ms, t0 + 101 * ms]),
-                   np.array([t0 + 100 * ms, t0 + 101 * ms]), ms)
-    tracker.marker(t0 + 110 * ms, t0 + 110 * ms, t0 + 104 * ms)
-    stamps = np.array([t0 + s * ms for s in (102, 103, 105, 106)])
-    runs, keep = tracker.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]),
-                                ms)
-    assert list(runs) == [0, 0, 1, 1] and keep.all()
-    assert tracker.runs[1].first_stamp_ns == t0 + 105 * ms
-    # the clock time rules over a publish time that says otherwise
-    other = RunTracker()
-    other.assign(np.array([t0 + 100 * ms]), np.array([t0 + 100 * ms]), ms)
-    other.marker(t0 + 110 * ms, t0 + 102 * ms, t0 + 104 * ms)
-    runs, _ = other.assign(stamps, np.array([t0 + s * ms for s in (111, 112, 113, 114)]), ms)
-    assert list(runs) == [0, 0, 1, 1]
+    assert list(runs) == runs_of_late and keep.all()
+    assert tracker.runs[1].first_stamp_ns == t0 + (105 if runs_of_late[0] == 0 else 102) * ms
