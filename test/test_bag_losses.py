@@ -3,9 +3,11 @@ A starved recorder counts exactly what it missed.
 
 A publisher process sends ``std_msgs/Float64MultiArray`` at 1 kHz (``data[0]`` its index, 8 KB
 each) with a keep_last 10 history, and counts what it sent. The recorder's process is stopped
-with SIGSTOP for 300 ms in the middle: everything Fast DDS had to buffer for it beyond its
-shared-memory segment and the writer's 10 kept samples is gone for good (measured: about 180
-of 300 with 4 KB messages). The bag, read by rosbags (an independent reader), must hold the
+with SIGSTOP for at least 300 ms in the middle, while the publisher sends a burst of
+``BURST`` (8 MB, more than any transport buffer holds; a publisher paced at 1 kHz and itself
+starved by a busy host may send nothing while the recorder is stopped): everything Fast DDS
+had to buffer for it beyond its buffers and the writer's 10 kept samples is gone for good.
+The bag, read by rosbags (an independent reader), must hold the
 indices it holds without repeats, and the recorder's final ``/mcap_recorder/losses`` record and
 its last ``/diagnostics`` must say exactly how many of the sent messages are not in it.
 """
@@ -27,10 +29,11 @@ pytestmark = pytest.mark.e2e
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 TOPIC = '/starved'
-#: The publisher's run and where in it the recorder is stopped, and for how long.
+#: The publisher's run (the recorder is stopped half-way), and the shortest stop.
 PUBLISH_S = 2.0
-STOP_AFTER_S = 0.7
 STOP_S = 0.3
+#: Messages sent at once while the recorder is stopped.
+BURST = 1000
 
 PUBLISHER = textwrap.dedent("""
     import sys
@@ -55,16 +58,29 @@ PUBLISHER = textwrap.dedent("""
         time.sleep(0.02)
     time.sleep(0.5)  # discovery settles in both directions
     payload = [0.0] * 1024
-    print('publishing', flush=True)
     sent = 0
-    start = time.monotonic()
-    while time.monotonic() - start < duration_s:
-        payload[0] = float(sent)
-        pub.publish(Float64MultiArray(data=payload))
-        sent += 1
-        delay = start + sent / 1000.0 - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+
+    def send(count, paced):
+        global sent
+        start, first = time.monotonic(), sent
+        for _ in range(count):
+            payload[0] = float(sent)
+            pub.publish(Float64MultiArray(data=payload))
+            sent += 1
+            delay = start + (sent - first) / 1000.0 - time.monotonic()
+            if paced and delay > 0:
+                time.sleep(delay)
+
+    # 1 kHz for half the run, a burst on the test's word (the recorder is stopped then), the
+    # rest at 1 kHz
+    print('publishing', flush=True)
+    send(int(duration_s * 500), True)
+    print('paused', flush=True)
+    sys.stdin.readline()
+    send(int(sys.argv[4]), False)
+    print('burst', flush=True)
+    sys.stdin.readline()
+    send(int(duration_s * 500), True)
     # The tail must arrive: a loss after the last sample taken is not numbered for the reader.
     acked = pub.wait_for_all_acked(Duration(seconds=10)) if reliable else True
     time.sleep(0.5)
@@ -104,16 +120,22 @@ def test_a_starved_recorder_reports_exactly_what_it_missed(ros_env, tmp_path, re
     script = tmp_path / 'publisher.py'
     script.write_text(PUBLISHER)
     publisher = procutil.start_process(
-        [sys.executable, script, reliability, PUBLISH_S, TOPIC], env,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [sys.executable, script, reliability, PUBLISH_S, TOPIC, BURST], env,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert publisher.stdout.readline().strip() == 'publishing'
-        time.sleep(STOP_AFTER_S)
+        assert publisher.stdout.readline().strip() == 'paused'
         recorder.send_signal(signal.SIGSTOP)
         try:
-            time.sleep(STOP_S)
+            stopped = time.monotonic()
+            publisher.stdin.write('burst\n')
+            publisher.stdin.flush()
+            assert publisher.stdout.readline().strip() == 'burst'
+            time.sleep(max(0.0, STOP_S - (time.monotonic() - stopped)))
         finally:
             recorder.send_signal(signal.SIGCONT)
+        publisher.stdin.write('go\n')
+        publisher.stdin.flush()
         out, _ = publisher.communicate(timeout=60)
         assert publisher.returncode == 0, out
         words = out.split()

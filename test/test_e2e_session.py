@@ -407,11 +407,11 @@ def test_a_realtime_launch_bag_holds_every_report_the_monitor_published(ros_env,
     assert taken + skipped == len(states)
     assert len(topics['/dpm_monitor/poles']) == len(topics['/dpm_monitor/dominant']) == published
     # Each report is of a record the bag holds, the reports at least the monitor's period
-    # apart (its decimation rule), and at least one per two periods of the run on average.
+    # apart (its decimation rule). How many there are is the monitor's share of the CPU (a
+    # starved one reports the newest record less often), not a fact of any machine.
     reported = [conv.stamp_to_ns(m.header.stamp) for _, m in topics['/dpm_monitor/poles']]
     assert set(reported) <= set(states)
     assert min(np.diff(reported)) >= 10_000_000
-    assert published > (states[-1] - states[0]) / 20_000_000
     analysis = analyze_bag(_bag_of(tmp_path / 'bags'))   # gaps of skipped ticks may be listed
     coverage = [p.text for p in analysis.problem_records if p.kind == 'coverage']
     assert not coverage, coverage
