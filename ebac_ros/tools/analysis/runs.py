@@ -68,7 +68,7 @@ class RunTracker:
         self._markers: List[int] = []
         #: Each marker's bound on the samples' clock: the reset's clock time, else its publish
         #: time where that differs from its log time, else None.
-        self._published: List[Optional[int]] = []
+        self._bounds: List[Optional[int]] = []
         self._last_stamp: Optional[int] = None
         self.out_of_order = 0
 
@@ -84,17 +84,15 @@ class RunTracker:
         """
         if self.runs:
             self._markers.append(int(log_ns))
-            if clock_ns is not None:
-                self._published.append(int(clock_ns))
-            else:
-                self._published.append(int(publish_ns) if publish_ns is not None
-                                       and int(publish_ns) != int(log_ns) else None)
+            if clock_ns is None and publish_ns is not None and int(publish_ns) != int(log_ns):
+                clock_ns = publish_ns
+            self._bounds.append(None if clock_ns is None else int(clock_ns))
 
     def _drop_markers(self, log_ns: int) -> None:
         """Forget the markers logged up to ``log_ns`` (their run has started)."""
         kept = [i for i, m in enumerate(self._markers) if m > log_ns]
         self._markers = [self._markers[i] for i in kept]
-        self._published = [self._published[i] for i in kept]
+        self._bounds = [self._bounds[i] for i in kept]
 
     def run_at_log(self, log_ns: Optional[int]) -> int:
         """Return the run whose log-time span holds ``log_ns`` (0 before the first)."""
@@ -137,7 +135,7 @@ class RunTracker:
                             log if pending is None else pending, s)
                 self._drop_markers(log)
             elif pending is not None and s >= WALL_CLOCK_NS and (
-                    self._published[0] is None or s >= self._published[0]):
+                    self._bounds[0] is None or s >= self._bounds[0]):
                 self._start('reset', pending, s)
                 self._drop_markers(log)
             run = self.runs[-1]
